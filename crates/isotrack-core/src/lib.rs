@@ -1,0 +1,23 @@
+//! isotrack-core: the engine of isotrack (DESIGN §4). 2D SPH fluid simulation, the
+//! Zhu–Bridson level set, marching squares, reconstruction from per-particle values and
+//! native MLP inference. No Python here; the bindings live in `isotrack-py`.
+//!
+//! Units are SI throughout: metres, seconds, kilograms (2D: per unit depth).
+
+pub mod boundary;
+pub mod contour;
+pub mod error;
+pub mod geometry;
+pub mod kernels;
+pub mod levelset;
+pub mod neighbors;
+pub mod scene;
+pub mod sph;
+
+pub use error::{Error, Result};
+pub use levelset::{GridSpec, Method, Radius};
+pub use scene::Scene;
+pub use sph::Simulation;
+
+/// The crate version (the workspace's single version).
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

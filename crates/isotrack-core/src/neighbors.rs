@@ -1,0 +1,236 @@
+//! Uniform cell grid with counting sort: the one neighbour search of isotrack.
+//!
+//! Points are binned into square cells of side `cell ≥ radius` (metres); a counting sort
+//! gives the points of each cell as one contiguous range, so a radius query scans three
+//! contiguous ranges (one per cell row). Points outside the gridded box are clamped into
+//! the border cells, which keeps every query correct (two points within `cell` of each other
+//! always land in the same or adjacent cells after clamping), only slower for far strays.
+
+/// Cell-grid geometry plus the sorted cell ranges.
+#[derive(Clone, Debug)]
+pub struct CellGrid {
+    origin: [f64; 2],
+    inv_cell: f64,
+    /// Side length of a cell in metres.
+    pub cell: f64,
+    pub nx: usize,
+    pub ny: usize,
+    /// `cell_start[c]..cell_start[c + 1]` are the sorted slots of cell `c = cy·nx + cx`.
+    pub cell_start: Vec<u32>,
+}
+
+/// Largest number of cells a grid may have; coarser cells are used beyond it (still exact).
+pub const MAX_CELLS: usize = 1 << 22;
+
+impl CellGrid {
+    /// A grid covering `[lo, hi]` with cells of at least `min_cell` metres (more when the box
+    /// would need more than [`MAX_CELLS`] cells).
+    pub fn covering(lo: [f64; 2], hi: [f64; 2], min_cell: f64) -> Self {
+        let w = (hi[0] - lo[0]).max(0.0);
+        let hgt = (hi[1] - lo[1]).max(0.0);
+        let mut cell = min_cell;
+        let cells_for = |c: f64| ((w / c).floor() + 1.0) * ((hgt / c).floor() + 1.0);
+        if cells_for(cell) > MAX_CELLS as f64 {
+            cell = ((w * hgt) / MAX_CELLS as f64).sqrt().max(w / 1024.0).max(hgt / 1024.0);
+            while cells_for(cell) > MAX_CELLS as f64 {
+                cell *= 1.5;
+            }
+        }
+        let nx = ((w / cell).floor() as usize + 1).max(1);
+        let ny = ((hgt / cell).floor() as usize + 1).max(1);
+        CellGrid { origin: lo, inv_cell: 1.0 / cell, cell, nx, ny, cell_start: vec![0; nx * ny + 1] }
+    }
+
+    /// Cell coordinates of a point, clamped into the grid.
+    #[inline(always)]
+    pub fn cell_xy(&self, x: f64, y: f64) -> (usize, usize) {
+        let cx = ((x - self.origin[0]) * self.inv_cell).floor();
+        let cy = ((y - self.origin[1]) * self.inv_cell).floor();
+        // `as usize` saturates negatives and NaN to 0.
+        let cx = (cx.max(0.0) as usize).min(self.nx - 1);
+        let cy = (cy.max(0.0) as usize).min(self.ny - 1);
+        (cx, cy)
+    }
+
+    #[inline(always)]
+    pub fn cell_of(&self, x: f64, y: f64) -> usize {
+        let (cx, cy) = self.cell_xy(x, y);
+        cy * self.nx + cx
+    }
+
+    /// Counting sort of `n` points by their cell `keys[i]`: fills `cell_start` and writes into
+    /// `order` the point index of each sorted slot. Stable: within a cell, points keep their
+    /// input order.
+    pub fn sort(&mut self, keys: &[u32], order: &mut Vec<u32>) {
+        let ncell = self.nx * self.ny;
+        self.cell_start.clear();
+        self.cell_start.resize(ncell + 1, 0);
+        for &k in keys {
+            self.cell_start[k as usize + 1] += 1;
+        }
+        for c in 0..ncell {
+            self.cell_start[c + 1] += self.cell_start[c];
+        }
+        order.clear();
+        order.resize(keys.len(), 0);
+        // Cursor per cell, reusing a scratch copy of the starts.
+        let mut cursor: Vec<u32> = self.cell_start[..ncell].to_vec();
+        for (i, &k) in keys.iter().enumerate() {
+            let slot = &mut cursor[k as usize];
+            order[*slot as usize] = i as u32;
+            *slot += 1;
+        }
+    }
+
+    /// The (up to three) contiguous slot ranges holding every point within one cell of the
+    /// point `(x, y)`: the 3×3 block of cells around it, row by row.
+    #[inline(always)]
+    pub fn neighbour_ranges(&self, x: f64, y: f64) -> NeighbourRanges {
+        let (cx, cy) = self.cell_xy(x, y);
+        let x0 = cx.saturating_sub(1);
+        let x1 = (cx + 1).min(self.nx - 1);
+        let y0 = cy.saturating_sub(1);
+        let y1 = (cy + 1).min(self.ny - 1);
+        let mut r = NeighbourRanges { ranges: [(0, 0); 3], len: 0 };
+        for row in y0..=y1 {
+            let a = self.cell_start[row * self.nx + x0];
+            let b = self.cell_start[row * self.nx + x1 + 1];
+            r.ranges[r.len] = (a, b);
+            r.len += 1;
+        }
+        r
+    }
+}
+
+/// Up to three slot ranges `[a, b)` returned by [`CellGrid::neighbour_ranges`].
+#[derive(Clone, Copy, Debug)]
+pub struct NeighbourRanges {
+    pub ranges: [(u32, u32); 3],
+    pub len: usize,
+}
+
+impl NeighbourRanges {
+    #[inline(always)]
+    pub fn iter(&self) -> impl Iterator<Item = u32> + '_ {
+        self.ranges[..self.len].iter().flat_map(|&(a, b)| a..b)
+    }
+}
+
+/// A static point set sorted into a cell grid, for fixed-radius queries (f64, metres).
+#[derive(Clone, Debug)]
+pub struct PointIndex {
+    pub grid: CellGrid,
+    /// Positions in sorted (cell) order.
+    pub sorted: Vec<[f64; 2]>,
+    /// `order[slot]` = index of the input point stored at `slot`.
+    pub order: Vec<u32>,
+}
+
+impl PointIndex {
+    /// Index `points` for queries of radius at most `radius` (metres, > 0).
+    pub fn new(points: &[[f64; 2]], radius: f64) -> Self {
+        let (lo, hi) = bounds(points);
+        let mut grid = CellGrid::covering(lo, hi, radius);
+        let keys: Vec<u32> = points.iter().map(|p| grid.cell_of(p[0], p[1]) as u32).collect();
+        let mut order = Vec::new();
+        grid.sort(&keys, &mut order);
+        let sorted = order.iter().map(|&i| points[i as usize]).collect();
+        PointIndex { grid, sorted, order }
+    }
+
+    /// Calls `f(input_index, squared_distance)` for every point with `|p − q| < radius`.
+    #[inline]
+    pub fn for_each_within(&self, q: [f64; 2], radius: f64, mut f: impl FnMut(usize, f64)) {
+        let r2 = radius * radius;
+        for s in self.grid.neighbour_ranges(q[0], q[1]).iter() {
+            let p = self.sorted[s as usize];
+            let dx = p[0] - q[0];
+            let dy = p[1] - q[1];
+            let d2 = dx * dx + dy * dy;
+            if d2 < r2 {
+                f(self.order[s as usize] as usize, d2);
+            }
+        }
+    }
+}
+
+/// Axis-aligned bounds of a point set (`[0,0]`,`[0,0]` when empty).
+pub fn bounds(points: &[[f64; 2]]) -> ([f64; 2], [f64; 2]) {
+    if points.is_empty() {
+        return ([0.0, 0.0], [0.0, 0.0]);
+    }
+    let mut lo = [f64::INFINITY; 2];
+    let mut hi = [f64::NEG_INFINITY; 2];
+    for p in points {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    (lo, hi)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn brute(points: &[[f64; 2]], q: [f64; 2], r: f64) -> Vec<usize> {
+        let mut v: Vec<usize> = (0..points.len())
+            .filter(|&i| {
+                let dx = points[i][0] - q[0];
+                let dy = points[i][1] - q[1];
+                dx * dx + dy * dy < r * r
+            })
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn neighbour_search_equals_brute_force_on_random_points() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let pts: Vec<[f64; 2]> =
+            (0..2000).map(|_| [rng.random_range(-1.0..2.0), rng.random_range(0.0..1.0)]).collect();
+        let r = 0.07;
+        let idx = PointIndex::new(&pts, r);
+        for q in pts.iter().take(300).chain([[-5.0, 3.0], [0.5, -0.03]].iter()) {
+            let mut got = Vec::new();
+            idx.for_each_within(*q, r, |i, _| got.push(i));
+            got.sort();
+            assert_eq!(got, brute(&pts, *q, r));
+        }
+    }
+
+    #[test]
+    fn neighbour_search_handles_pairs_at_and_around_the_radius() {
+        let h = 0.1f64;
+        // Pairs at 0.9999 h (inside), h (outside: the kernels vanish at r = h), 1.0001 h.
+        for (dist, expect) in [(0.9999 * h, Some(true)), (h, None), (1.0001 * h, Some(false))] {
+            for angle in [0.0f64, 0.3, 1.0, 2.5] {
+                let a = [0.3, 0.4];
+                let b = [a[0] + dist * angle.cos(), a[1] + dist * angle.sin()];
+                let pts = vec![a, b];
+                let idx = PointIndex::new(&pts, h);
+                let mut got = Vec::new();
+                idx.for_each_within(a, h, |i, _| got.push(i));
+                got.sort();
+                assert_eq!(got, brute(&pts, a, h), "dist {dist} angle {angle}");
+                if let Some(inside) = expect {
+                    assert_eq!(got.contains(&1), inside);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn huge_extent_uses_coarser_cells_and_stays_exact() {
+        let pts = vec![[0.0, 0.0], [1e9, 1e9], [0.05, 0.0], [1e9 + 0.05, 1e9]];
+        let idx = PointIndex::new(&pts, 0.1);
+        assert!(idx.grid.nx * idx.grid.ny <= MAX_CELLS);
+        let mut got = Vec::new();
+        idx.for_each_within([0.0, 0.0], 0.1, |i, _| got.push(i));
+        got.sort();
+        assert_eq!(got, vec![0, 2]);
+    }
+}

@@ -1,0 +1,586 @@
+//! The 2D weakly compressible SPH solver (Müller, Charypar & Gross 2003; DESIGN §2).
+//!
+//! State is f32 (positions m, velocities m/s) so the frames written to disk *are* the state
+//! and a run can resume bit-identically from its last frame. Each step:
+//! 1. particles are counting-sorted by cell (ties by particle id, so the order depends only
+//!    on the positions) and the arrays permuted into that order for locality;
+//! 2. one pass over the 3×3 cells builds the fluid and boundary neighbour lists (CSR) and the
+//!    summation density `ρ_i = Σ_j m W(r_ij) + Σ_b ψ_b W(r_ib)` (self included);
+//! 3. pressure `p = k(ρ − ρ0)`, clamped at zero (no tensile attraction: free surfaces do not
+//!    clump and walls do not stick; the feature `p` is this clamped value);
+//! 4. forces from the neighbour lists: symmetric pressure, Müller viscosity, boundary
+//!    pressure, gravity; then the time step from the CFL, force and viscous limits, clipped so
+//!    frames land exactly on multiples of `frame_dt`;
+//!
+//! The pressure acceleration is the standard symmetric form
+//! `a_i = −Σ_j m (p_i/ρ_i² + p_j/ρ_j²) ∇W_ij`, not Müller's `−Σ_j m (p_i+p_j)/(2ρ_j) ∇W_ij / ρ_i`:
+//! Müller's average is half of a consistent gradient in the interior (`Σ_j V_j ∇W_ij ≈ 0`), so
+//! a resting tank settles with twice the hydrostatic pressure (measured: 2.2 ρ0 g z). Both
+//! conserve linear momentum exactly (pairwise antisymmetric).
+//! 5. a mouse drag (scripted or live) blends velocities toward the drag's capped velocity;
+//! 6. symplectic (semi-implicit) Euler, then a safety projection out of walls and obstacles.
+//!
+//! Every per-particle result is a sum over that particle's neighbours in a fixed order, so
+//! the results are bit-identical for any number of threads.
+
+use crate::boundary::Boundary;
+use crate::error::{Error, Result};
+use crate::geometry::Polygon;
+use crate::kernels::Kernels;
+use crate::neighbors::CellGrid;
+use crate::scene::{DragPath, Params, Scene};
+use rayon::prelude::*;
+
+/// Particles per chunk of the neighbour-list pass (fixed, so results do not depend on the
+/// thread count).
+const CHUNK: usize = 512;
+/// CFL number: `dt ≤ CFL · h / (c + v_max)`.
+pub const CFL: f64 = 0.15;
+/// Velocity-blend time of a drag, s: particles reach the drag velocity in about this time.
+pub const DRAG_TAU: f64 = 0.02;
+
+/// A mouse drag at one instant: position (m), velocity (m/s, before the cap) and radius (m).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DragState {
+    pub pos: [f64; 2],
+    pub vel: [f64; 2],
+    pub radius: f64,
+}
+
+/// A live drag set from outside between frames; it moves linearly from `from` to `to` over
+/// the next frame.
+#[derive(Clone, Copy, Debug)]
+struct LiveDrag {
+    from: [f64; 2],
+    to: [f64; 2],
+    radius: f64,
+}
+
+fn scripted_drag(d: &DragPath, t: f64) -> Option<DragState> {
+    if t < d.start || t >= d.end {
+        return None;
+    }
+    let lens: Vec<f64> = d
+        .path
+        .windows(2)
+        .map(|w| ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt())
+        .collect();
+    let total: f64 = lens.iter().sum();
+    let speed = total / (d.end - d.start);
+    let mut s = (t - d.start) * speed;
+    for (k, &l) in lens.iter().enumerate() {
+        if s <= l || k + 1 == lens.len() {
+            let a = d.path[k];
+            let b = d.path[k + 1];
+            let u = if l > 0.0 { (s / l).min(1.0) } else { 0.0 };
+            let dir = if l > 0.0 { [(b[0] - a[0]) / l, (b[1] - a[1]) / l] } else { [0.0, 0.0] };
+            return Some(DragState {
+                pos: [a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])],
+                vel: [dir[0] * speed, dir[1] * speed],
+                radius: d.radius,
+            });
+        }
+        s -= l;
+    }
+    None
+}
+
+/// A running simulation. Internal arrays are in cell order; the `*_by_id` snapshots are in
+/// particle-id order (the initial order) and refreshed after every `step`/`step_frame`.
+pub struct Simulation {
+    pub params: Params,
+    pub kernels: Kernels,
+    pub obstacles: Vec<Polygon>,
+    drags: Vec<DragPath>,
+    live: Option<LiveDrag>,
+    boundary: Boundary,
+    grid: CellGrid,
+    // Cell-ordered state and per-step values.
+    x: Vec<[f32; 2]>,
+    v: Vec<[f32; 2]>,
+    id: Vec<u32>,
+    rho: Vec<f32>,
+    p: Vec<f32>,
+    nnb: Vec<u32>,
+    acc: Vec<[f32; 2]>,
+    active: Vec<u8>,
+    // Scratch for sorting.
+    keys: Vec<u32>,
+    order: Vec<u32>,
+    tmp2: Vec<[f32; 2]>,
+    tmp_id: Vec<u32>,
+    // Neighbour lists, per chunk of CHUNK particles (reused, so no per-step allocation).
+    fl_chunks: Vec<ChunkLists>,
+    // Snapshots by id.
+    pub x_by_id: Vec<[f32; 2]>,
+    pub v_by_id: Vec<[f32; 2]>,
+    pub rho_by_id: Vec<f32>,
+    pub p_by_id: Vec<f32>,
+    pub n_by_id: Vec<i32>,
+    pub active_by_id: Vec<u8>,
+    /// Simulated time, s.
+    pub time: f64,
+    /// Frames completed.
+    pub frame: u64,
+    /// Time steps taken.
+    pub steps: u64,
+    /// The last time step, s.
+    pub last_dt: f64,
+}
+
+#[derive(Default, Clone)]
+struct ChunkLists {
+    /// Offsets into `fluid` per particle of the chunk (len = chunk len + 1).
+    fstart: Vec<u32>,
+    fluid: Vec<u32>,
+    bstart: Vec<u32>,
+    bnd: Vec<u32>,
+}
+
+impl Simulation {
+    /// Build from a validated scene: fluid particles from the scene's shapes (seeded jitter).
+    pub fn new(scene: &Scene, seed: u64) -> Result<Self> {
+        let (x0, v0) = scene.initial_particles(seed)?;
+        let params = scene.params.clone();
+        let kernels = Kernels::new(params.h as f32);
+        let boundary = Boundary::new(&params, &scene.obstacles);
+        let margin = 2.0 * params.h;
+        let grid = CellGrid::covering(
+            [params.domain_min[0] - margin, params.domain_min[1] - margin],
+            [params.domain_max[0] + margin, params.domain_max[1] + margin],
+            params.h,
+        );
+        let n = x0.len();
+        let x: Vec<[f32; 2]> = x0.iter().map(|q| [q[0] as f32, q[1] as f32]).collect();
+        let v: Vec<[f32; 2]> = v0.iter().map(|q| [q[0] as f32, q[1] as f32]).collect();
+        let mut sim = Simulation {
+            params,
+            kernels,
+            obstacles: scene.obstacles.clone(),
+            drags: scene.drags.clone(),
+            live: None,
+            boundary,
+            grid,
+            x: x.clone(),
+            v: v.clone(),
+            id: (0..n as u32).collect(),
+            rho: vec![0.0; n],
+            p: vec![0.0; n],
+            nnb: vec![0; n],
+            acc: vec![[0.0; 2]; n],
+            active: vec![0; n],
+            keys: Vec::with_capacity(n),
+            order: Vec::with_capacity(n),
+            tmp2: vec![[0.0; 2]; n],
+            tmp_id: vec![0; n],
+            fl_chunks: vec![ChunkLists::default(); n.div_ceil(CHUNK)],
+            x_by_id: x,
+            v_by_id: v,
+            rho_by_id: vec![0.0; n],
+            p_by_id: vec![0.0; n],
+            n_by_id: vec![0; n],
+            active_by_id: vec![0; n],
+            time: 0.0,
+            frame: 0,
+            steps: 0,
+            last_dt: 0.0,
+        };
+        // Density, pressure and neighbour counts of the initial state.
+        sim.sort_and_neighbours();
+        sim.snapshot();
+        Ok(sim)
+    }
+
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+
+    /// Number of boundary particles (walls and obstacles).
+    pub fn boundary_len(&self) -> usize {
+        self.boundary.len()
+    }
+
+    /// Boundary particle positions (cell order), m.
+    pub fn boundary_positions(&self) -> &[[f32; 2]] {
+        &self.boundary.x
+    }
+
+    /// Replace positions, velocities (id order) and time, e.g. to resume from a written frame.
+    pub fn set_state(&mut self, x: &[[f32; 2]], v: &[[f32; 2]], time: f64, frame: u64) -> Result<()> {
+        let n = self.len();
+        if x.len() != n || v.len() != n {
+            return Err(Error::InvalidInput(format!(
+                "state has {} positions and {} velocities for {} particles",
+                x.len(),
+                v.len(),
+                n
+            )));
+        }
+        if x.iter().chain(v.iter()).any(|q| !(q[0].is_finite() && q[1].is_finite())) {
+            return Err(Error::InvalidInput("state must be finite".into()));
+        }
+        if !(time.is_finite() && time >= 0.0) {
+            return Err(Error::InvalidInput(format!("time must be finite and >= 0, got {time}")));
+        }
+        self.x.copy_from_slice(x);
+        self.v.copy_from_slice(v);
+        for (k, id) in self.id.iter_mut().enumerate() {
+            *id = k as u32;
+        }
+        self.time = time;
+        self.frame = frame;
+        self.sort_and_neighbours();
+        self.snapshot();
+        Ok(())
+    }
+
+    /// Set (or move) the live mouse drag; it sweeps from its last position to `pos` during the
+    /// next frame, pushing particles within `radius` (m).
+    pub fn set_drag(&mut self, pos: [f64; 2], radius: f64) -> Result<()> {
+        if !(pos[0].is_finite() && pos[1].is_finite()) {
+            return Err(Error::InvalidInput("drag position must be finite".into()));
+        }
+        if !(radius.is_finite() && radius > 0.0) {
+            return Err(Error::InvalidInput(format!("drag radius must be positive, got {radius}")));
+        }
+        let from = self.live.map(|l| l.to).unwrap_or(pos);
+        self.live = Some(LiveDrag { from, to: pos, radius });
+        Ok(())
+    }
+
+    pub fn clear_drag(&mut self) {
+        self.live = None;
+    }
+
+    /// The drag acting at time `t` within the current frame (live drag first, then scripts).
+    pub fn drag_at(&self, t: f64) -> Option<DragState> {
+        if let Some(l) = self.live {
+            let fdt = self.params.frame_dt;
+            let t0 = self.frame as f64 * fdt;
+            let u = ((t - t0) / fdt).clamp(0.0, 1.0);
+            return Some(DragState {
+                pos: [l.from[0] + u * (l.to[0] - l.from[0]), l.from[1] + u * (l.to[1] - l.from[1])],
+                vel: [(l.to[0] - l.from[0]) / fdt, (l.to[1] - l.from[1]) / fdt],
+                radius: l.radius,
+            });
+        }
+        self.drags.iter().find_map(|d| scripted_drag(d, t))
+    }
+
+    /// Advance by one frame (`frame_dt` of simulated time, several CFL-limited steps).
+    pub fn step_frame(&mut self) -> Result<()> {
+        let t_end = (self.frame + 1) as f64 * self.params.frame_dt;
+        let mut guard = 0u64;
+        while self.time < t_end - 1e-12 * t_end.max(1.0) {
+            self.step_inner(t_end)?;
+            guard += 1;
+            if guard > 10_000_000 {
+                return Err(Error::Simulation("time step collapsed (over 10⁷ steps in one frame)".into()));
+            }
+        }
+        self.time = t_end;
+        self.frame += 1;
+        // A live drag holds still unless it is moved again.
+        if let Some(l) = self.live.as_mut() {
+            l.from = l.to;
+        }
+        self.snapshot();
+        Ok(())
+    }
+
+    /// One time step (at most up to the next frame boundary).
+    pub fn step(&mut self) -> Result<()> {
+        let t_end = (self.frame + 1) as f64 * self.params.frame_dt;
+        self.step_inner(t_end)?;
+        if self.time >= t_end - 1e-12 * t_end.max(1.0) {
+            self.time = t_end;
+            self.frame += 1;
+            if let Some(l) = self.live.as_mut() {
+                l.from = l.to;
+            }
+        }
+        self.snapshot();
+        Ok(())
+    }
+
+    fn step_inner(&mut self, t_end: f64) -> Result<()> {
+        // Density and neighbours of the current positions are already known after the last
+        // step's sort (done at the end of each step, so snapshots are consistent).
+        self.forces();
+        let dt = self.time_step(t_end);
+        self.apply_drag(dt);
+        self.integrate(dt);
+        self.time += dt;
+        self.steps += 1;
+        self.last_dt = dt;
+        self.sort_and_neighbours();
+        Ok(())
+    }
+
+    /// Sort by cell, build neighbour lists and compute density, pressure and counts.
+    fn sort_and_neighbours(&mut self) {
+        let grid = &mut self.grid;
+        self.keys.clear();
+        self.keys.extend(self.x.iter().map(|q| grid.cell_of(q[0] as f64, q[1] as f64) as u32));
+        grid.sort(&self.keys, &mut self.order);
+        // Ties within a cell by particle id: the order then depends only on the positions.
+        for c in 0..grid.nx * grid.ny {
+            let (a, b) = (grid.cell_start[c] as usize, grid.cell_start[c + 1] as usize);
+            let slice = &mut self.order[a..b];
+            if slice.len() > 1 {
+                let ids = &self.id;
+                slice.sort_unstable_by_key(|&k| ids[k as usize]);
+            }
+        }
+        // Permute x, v, id into cell order.
+        for (s, &k) in self.order.iter().enumerate() {
+            self.tmp2[s] = self.x[k as usize];
+        }
+        std::mem::swap(&mut self.x, &mut self.tmp2);
+        for (s, &k) in self.order.iter().enumerate() {
+            self.tmp2[s] = self.v[k as usize];
+        }
+        std::mem::swap(&mut self.v, &mut self.tmp2);
+        for (s, &k) in self.order.iter().enumerate() {
+            self.tmp_id[s] = self.id[k as usize];
+        }
+        std::mem::swap(&mut self.id, &mut self.tmp_id);
+
+        let kern = self.kernels;
+        let m = self.params.mass as f32;
+        let h2 = kern.h2;
+        let x = &self.x;
+        let grid = &self.grid;
+        let bnd = &self.boundary;
+        let self_w = m * kern.poly6(0.0);
+        let k_eos = self.params.k as f32;
+        let rho0 = self.params.rho0 as f32;
+        self.fl_chunks
+            .par_iter_mut()
+            .zip(self.rho.par_chunks_mut(CHUNK))
+            .zip(self.p.par_chunks_mut(CHUNK))
+            .zip(self.nnb.par_chunks_mut(CHUNK))
+            .enumerate()
+            .for_each(|(ci, (((lists, rho), p), nnb))| {
+                lists.fstart.clear();
+                lists.fluid.clear();
+                lists.bstart.clear();
+                lists.bnd.clear();
+                for k in 0..rho.len() {
+                    let i = ci * CHUNK + k;
+                    let xi = x[i];
+                    lists.fstart.push(lists.fluid.len() as u32);
+                    lists.bstart.push(lists.bnd.len() as u32);
+                    let mut dens = self_w;
+                    for s in grid.neighbour_ranges(xi[0] as f64, xi[1] as f64).iter() {
+                        if s as usize == i {
+                            continue;
+                        }
+                        let xj = x[s as usize];
+                        let r2 = (xi[0] - xj[0]).powi(2) + (xi[1] - xj[1]).powi(2);
+                        if r2 < h2 {
+                            lists.fluid.push(s);
+                            dens += m * kern.poly6(r2);
+                        }
+                    }
+                    nnb[k] = lists.fluid.len() as u32 - lists.fstart[k];
+                    if !bnd.is_empty() {
+                        for s in bnd.grid.neighbour_ranges(xi[0] as f64, xi[1] as f64).iter() {
+                            let xb = bnd.x[s as usize];
+                            let r2 = (xi[0] - xb[0]).powi(2) + (xi[1] - xb[1]).powi(2);
+                            if r2 < h2 {
+                                lists.bnd.push(s);
+                                dens += bnd.psi[s as usize] * kern.poly6(r2);
+                            }
+                        }
+                    }
+                    rho[k] = dens;
+                    p[k] = (k_eos * (dens - rho0)).max(0.0);
+                }
+                lists.fstart.push(lists.fluid.len() as u32);
+                lists.bstart.push(lists.bnd.len() as u32);
+            });
+    }
+
+    /// Accelerations (m/s²) from pressure, viscosity, boundaries and gravity.
+    fn forces(&mut self) {
+        let kern = self.kernels;
+        let m = self.params.mass as f32;
+        let mu = self.params.mu as f32;
+        let g = [self.params.gravity[0] as f32, self.params.gravity[1] as f32];
+        let (x, v, rho, p) = (&self.x, &self.v, &self.rho, &self.p);
+        let bnd = &self.boundary;
+        let chunks = &self.fl_chunks;
+        self.acc.par_chunks_mut(CHUNK).enumerate().for_each(|(ci, acc)| {
+            let lists = &chunks[ci];
+            for k in 0..acc.len() {
+                let i = ci * CHUNK + k;
+                let (xi, vi, rhoi, pi) = (x[i], v[i], rho[i], p[i]);
+                let pi_rho2 = pi / (rhoi * rhoi);
+                // Pressure part accumulates as an acceleration, viscosity as a force density.
+                let mut ap = [0.0f32; 2];
+                let mut f = [0.0f32; 2];
+                for &j in &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize] {
+                    let j = j as usize;
+                    let dx = [xi[0] - x[j][0], xi[1] - x[j][1]];
+                    let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
+                    let inv_rhoj = 1.0 / rho[j];
+                    let pa = -m * (pi_rho2 + p[j] * inv_rhoj * inv_rhoj) * kern.spiky_grad_factor(r);
+                    let vf = mu * m * inv_rhoj * kern.visc_laplacian(r);
+                    ap[0] += pa * dx[0];
+                    ap[1] += pa * dx[1];
+                    f[0] += vf * (v[j][0] - vi[0]);
+                    f[1] += vf * (v[j][1] - vi[1]);
+                }
+                let mut a = [ap[0] + f[0] / rhoi + g[0], ap[1] + f[1] / rhoi + g[1]];
+                // Boundary samples mirror the particle's own pressure and density.
+                let pb = 2.0 * pi_rho2;
+                for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
+                    let b = b as usize;
+                    let xb = bnd.x[b];
+                    let dx = [xi[0] - xb[0], xi[1] - xb[1]];
+                    let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
+                    let s = -bnd.psi[b] * pb * kern.spiky_grad_factor(r);
+                    a[0] += s * dx[0];
+                    a[1] += s * dx[1];
+                }
+                acc[k] = a;
+            }
+        });
+    }
+
+    fn time_step(&self, t_end: f64) -> f64 {
+        let (vmax2, amax2) = self
+            .v
+            .par_iter()
+            .zip(self.acc.par_iter())
+            .map(|(v, a)| ((v[0] * v[0] + v[1] * v[1]) as f64, (a[0] * a[0] + a[1] * a[1]) as f64))
+            .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)));
+        let pr = &self.params;
+        let c = pr.k.sqrt();
+        let mut dt = CFL * pr.h / (c + vmax2.sqrt());
+        if amax2 > 0.0 {
+            dt = dt.min(0.25 * (pr.h / amax2.sqrt()).sqrt());
+        }
+        if pr.mu > 0.0 {
+            dt = dt.min(0.125 * pr.h * pr.h * pr.rho0 / pr.mu);
+        }
+        let remaining = t_end - self.time;
+        if remaining <= dt * 1.05 {
+            remaining.max(0.0)
+        } else if remaining < 2.0 * dt {
+            // Split the remainder evenly rather than leave a sliver step.
+            0.5 * remaining
+        } else {
+            dt
+        }
+    }
+
+    fn apply_drag(&mut self, dt: f64) {
+        let Some(drag) = self.drag_at(self.time) else {
+            self.active.iter_mut().for_each(|a| *a = 0);
+            return;
+        };
+        let cap = self.params.drag_speed_cap;
+        let sp = (drag.vel[0].powi(2) + drag.vel[1].powi(2)).sqrt();
+        let scale = if sp > cap { cap / sp } else { 1.0 };
+        let u = [(drag.vel[0] * scale) as f32, (drag.vel[1] * scale) as f32];
+        let blend = (dt / DRAG_TAU).min(1.0) as f32;
+        let (px, py, rad) = (drag.pos[0] as f32, drag.pos[1] as f32, drag.radius as f32);
+        // Particles also get pushed out of the cursor's core, so a still cursor displaces fluid.
+        let push = (0.25 * cap) as f32;
+        self.v.par_iter_mut().zip(self.x.par_iter()).zip(self.active.par_iter_mut()).for_each(|((v, x), act)| {
+            let dx = [x[0] - px, x[1] - py];
+            let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
+            if r >= rad {
+                *act = 0;
+                return;
+            }
+            *act = 1;
+            let w = (1.0 - r / rad) * (1.0 - r / rad);
+            let rhat = if r > 0.0 { [dx[0] / r, dx[1] / r] } else { [0.0, 0.0] };
+            let target = [u[0] + push * w * rhat[0], u[1] + push * w * rhat[1]];
+            let b = blend * w;
+            v[0] += b * (target[0] - v[0]);
+            v[1] += b * (target[1] - v[1]);
+        });
+    }
+
+    fn integrate(&mut self, dt: f64) {
+        let dt = dt as f32;
+        let pr = &self.params;
+        let (lo, hi) = ([pr.domain_min[0] as f32, pr.domain_min[1] as f32], [pr.domain_max[0] as f32, pr.domain_max[1] as f32]);
+        let open = pr.open;
+        let obstacles = &self.obstacles;
+        let eps = (1e-3 * pr.d) as f32;
+        self.x.par_iter_mut().zip(self.v.par_iter_mut()).zip(self.acc.par_iter()).for_each(|((x, v), a)| {
+            v[0] += a[0] * dt;
+            v[1] += a[1] * dt;
+            x[0] += v[0] * dt;
+            x[1] += v[1] * dt;
+            if !open {
+                // Safety projection: the boundary particles should already stop the fluid;
+                // this only catches a rare particle that got through, without adding energy.
+                for ax in 0..2 {
+                    if x[ax] < lo[ax] + eps {
+                        x[ax] = lo[ax] + eps;
+                        v[ax] = v[ax].max(0.0);
+                    } else if x[ax] > hi[ax] - eps {
+                        x[ax] = hi[ax] - eps;
+                        v[ax] = v[ax].min(0.0);
+                    }
+                }
+            }
+            for o in obstacles {
+                let q = [x[0] as f64, x[1] as f64];
+                if o.contains(q) {
+                    let (c, dist) = o.closest_boundary_point(q);
+                    let n = if dist > 0.0 { [(c[0] - q[0]) / dist, (c[1] - q[1]) / dist] } else { [0.0, 1.0] };
+                    x[0] = (c[0] + n[0] * eps as f64) as f32;
+                    x[1] = (c[1] + n[1] * eps as f64) as f32;
+                    let vn = v[0] * n[0] as f32 + v[1] * n[1] as f32;
+                    if vn < 0.0 {
+                        v[0] -= vn * n[0] as f32;
+                        v[1] -= vn * n[1] as f32;
+                    }
+                }
+            }
+        });
+    }
+
+    /// Copy the cell-ordered arrays into id order.
+    fn snapshot(&mut self) {
+        for (s, &id) in self.id.iter().enumerate() {
+            let id = id as usize;
+            self.x_by_id[id] = self.x[s];
+            self.v_by_id[id] = self.v[s];
+            self.rho_by_id[id] = self.rho[s];
+            self.p_by_id[id] = self.p[s];
+            self.n_by_id[id] = self.nnb[s] as i32;
+            self.active_by_id[id] = self.active[s];
+        }
+    }
+
+    /// Check the state for non-finite values (returns the first offending particle id).
+    pub fn check_finite(&self) -> Result<()> {
+        for (s, (x, v)) in self.x.iter().zip(&self.v).enumerate() {
+            if !(x[0].is_finite() && x[1].is_finite() && v[0].is_finite() && v[1].is_finite()) {
+                return Err(Error::Simulation(format!(
+                    "particle {} became non-finite at t = {:.4} s",
+                    self.id[s], self.time
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Total linear momentum Σ m v (kg·m/s per unit depth), accumulated in f64.
+    pub fn momentum(&self) -> [f64; 2] {
+        let m = self.params.mass;
+        self.v.iter().fold([0.0, 0.0], |acc, v| [acc[0] + m * v[0] as f64, acc[1] + m * v[1] as f64])
+    }
+}
