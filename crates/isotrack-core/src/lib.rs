@@ -10,12 +10,15 @@ pub mod error;
 pub mod geometry;
 pub mod kernels;
 pub mod levelset;
+pub mod mlp;
+pub mod model;
 pub mod neighbors;
 pub mod scene;
 pub mod sph;
 
 pub use error::{Error, Result};
 pub use levelset::{GridSpec, Method, Radius};
+pub use model::Model;
 pub use scene::Scene;
 pub use sph::Simulation;
 

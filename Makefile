@@ -1,0 +1,47 @@
+# isotrack — `make help` lists the targets. `make test` is what CI runs.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
+CARGO ?= cargo
+
+.PHONY: help setup build demo test test-rust test-py bench lint fuzz clean
+
+help: ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+
+$(VENV)/.deps: pyproject.toml scripts/setup-system.sh
+	bash scripts/setup-system.sh
+	python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q "maturin>=1.5,<2"
+	$(VENV)/bin/maturin develop --release -q --extras train,dev
+	touch $@
+
+setup: $(VENV)/.deps build ## create .venv and install everything (apt packages included)
+
+build: $(VENV)/.deps ## build the Rust extension into the venv (release, incremental)
+	$(VENV)/bin/maturin develop --release -q --skip-install
+
+demo: setup ## simulate every built-in scene and write pictures to demo/
+	$(PY) -m isotrack.demo --out demo
+
+test: setup test-rust test-py ## run all tests (Rust and Python)
+
+test-rust:
+	$(CARGO) test --release -q
+
+test-py:
+	$(PY) -m pytest -q
+
+bench: setup ## criterion benchmarks and `isotrack bench`
+	$(CARGO) bench -p isotrack-core --bench core
+
+lint: setup ## rustfmt, clippy, ruff
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --release -q -- -D warnings
+	$(VENV)/bin/ruff check python tests
+
+clean: ## remove build outputs
+	rm -rf target $(VENV) demo

@@ -1,0 +1,126 @@
+//! Bindings of `levelset` and `contour`. Inputs arrive validated and contiguous float64 from
+//! the Python wrappers (`isotrack/_arrays.py`); the GIL is released during the work.
+
+use crate::guard;
+use isotrack_core::levelset::{self as ls, GridSpec, Method, Radius};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+fn points(a: &PyReadonlyArray2<f64>) -> PyResult<Vec<[f64; 2]>> {
+    let v = a.as_array();
+    if v.ncols() != 2 {
+        return Err(PyValueError::new_err(format!("positions must have shape (N, 2), got {:?}", v.shape())));
+    }
+    Ok(v.rows().into_iter().map(|r| [r[0], r[1]]).collect())
+}
+
+fn grid(origin: (f64, f64), dx: f64, shape: (usize, usize)) -> GridSpec {
+    GridSpec { origin: [origin.0, origin.1], dx, ny: shape.0, nx: shape.1 }
+}
+
+/// φ_i at every particle. `radius` is a float or, as `radius_array`, one value per particle.
+#[pyfunction]
+#[pyo3(signature = (positions, radius, r_big, radius_array=None))]
+pub fn zhu_bridson_particles<'py>(
+    py: Python<'py>,
+    positions: PyReadonlyArray2<'py, f64>,
+    radius: f64,
+    r_big: f64,
+    radius_array: Option<PyReadonlyArray1<'py, f64>>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let pts = points(&positions)?;
+    let radii: Option<Vec<f64>> = radius_array.map(|a| a.as_array().to_vec());
+    let out = py.detach(|| {
+        guard(|| {
+            let r = match &radii {
+                Some(v) => Radius::PerParticle(v),
+                None => Radius::Uniform(radius),
+            };
+            ls::zhu_bridson_particles(&pts, r, r_big)
+        })
+    })?;
+    Ok(out.into_pyarray(py))
+}
+
+#[pyfunction]
+#[pyo3(signature = (positions, radius, r_big, origin, dx, shape, radius_array=None))]
+pub fn zhu_bridson_grid<'py>(
+    py: Python<'py>,
+    positions: PyReadonlyArray2<'py, f64>,
+    radius: f64,
+    r_big: f64,
+    origin: (f64, f64),
+    dx: f64,
+    shape: (usize, usize),
+    radius_array: Option<PyReadonlyArray1<'py, f64>>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let pts = points(&positions)?;
+    let radii: Option<Vec<f64>> = radius_array.map(|a| a.as_array().to_vec());
+    let g = grid(origin, dx, shape);
+    let out = py.detach(|| {
+        guard(|| {
+            let r = match &radii {
+                Some(v) => Radius::PerParticle(v),
+                None => Radius::Uniform(radius),
+            };
+            ls::zhu_bridson_grid(&pts, r, r_big, g)
+        })
+    })?;
+    Ok(numpy::ndarray::Array2::from_shape_vec(shape, out).expect("shape checked").into_pyarray(py))
+}
+
+#[pyfunction]
+#[pyo3(signature = (positions, phi, r_big, origin, dx, shape, offset, method, tau))]
+pub fn reconstruct_grid<'py>(
+    py: Python<'py>,
+    positions: PyReadonlyArray2<'py, f64>,
+    phi: PyReadonlyArray1<'py, f64>,
+    r_big: f64,
+    origin: (f64, f64),
+    dx: f64,
+    shape: (usize, usize),
+    offset: f64,
+    method: &str,
+    tau: f64,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let pts = points(&positions)?;
+    let phi = phi.as_array().to_vec();
+    let method = match method {
+        "centroid" => Method::Centroid,
+        "softmin" => Method::SoftMin { tau },
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "unknown reconstruction method {other:?}; expected 'centroid' or 'softmin'"
+            )))
+        }
+    };
+    let g = grid(origin, dx, shape);
+    let out = py.detach(|| guard(|| ls::reconstruct_grid(&pts, &phi, r_big, g, offset, method)))?;
+    Ok(numpy::ndarray::Array2::from_shape_vec(shape, out).expect("shape checked").into_pyarray(py))
+}
+
+/// Isolines of a (ny, nx) field as a list of (K, 2) arrays.
+#[pyfunction]
+#[pyo3(signature = (field, origin, dx, level=0.0))]
+pub fn isolines<'py>(
+    py: Python<'py>,
+    field: PyReadonlyArray2<'py, f64>,
+    origin: (f64, f64),
+    dx: f64,
+    level: f64,
+) -> PyResult<Vec<Bound<'py, PyArray2<f64>>>> {
+    let f = field.as_array();
+    let (ny, nx) = (f.nrows(), f.ncols());
+    let data: Vec<f64> = f.iter().copied().collect();
+    let g = grid(origin, dx, (ny, nx));
+    let lines = py.detach(|| guard(|| isotrack_core::contour::isolines(&data, g, level)))?;
+    Ok(lines
+        .into_iter()
+        .map(|l| {
+            let k = l.len();
+            let flat: Vec<f64> = l.into_iter().flatten().collect();
+            numpy::ndarray::Array2::from_shape_vec((k, 2), flat).expect("k x 2").into_pyarray(py)
+        })
+        .collect())
+}

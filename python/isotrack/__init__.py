@@ -1,0 +1,210 @@
+"""isotrack: real-time isoline tracking for particle-based (SPH) fluids.
+
+A 2D SPH simulation (Rust core) produces particles; the Zhu–Bridson level set gives the
+ground-truth surface; a tiny network maps each particle's (x, y, p, ρ, N) to its level-set
+value, from which the learned isolines are drawn. Units are SI: metres, seconds, kilograms.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import _core
+from ._arrays import float_array, grid_args, length, positions_array
+from .scenes import builtin_names, scene_text
+
+__version__ = _core.__version__
+FEATURES = ("x", "y", "p", "rho", "N")
+MAX_GRID_NODES = _core.MAX_GRID_NODES
+
+__all__ = [
+    "FEATURES",
+    "Model",
+    "Simulation",
+    "builtin_names",
+    "isolines",
+    "load_model",
+    "reconstruct_grid",
+    "zhu_bridson_grid",
+    "zhu_bridson_particles",
+]
+
+
+def _radius_args(radius, n: int) -> tuple[float, np.ndarray | None]:
+    if np.ndim(radius) == 0:
+        return length(radius, "radius", allow_zero=True), None
+    r = float_array(radius, "radius", 1)
+    if r.shape[0] != n:
+        raise ValueError(f"radius has {r.shape[0]} values for {n} particles")
+    if (r < 0).any():
+        raise ValueError("radius must be non-negative")
+    return 0.0, r
+
+
+def zhu_bridson_particles(positions, radius, R) -> np.ndarray:
+    """Zhu–Bridson φ_i = φ(x_i) of every particle, itself included (DESIGN §2).
+
+    positions: (N, 2) float32/float64, metres; radius: particle radius r in metres (a float
+    or (N,)); R: kernel radius in metres. Returns (N,) float64, metres (negative inside).
+    """
+    pos = positions_array(positions)
+    r, ra = _radius_args(radius, pos.shape[0])
+    return _core.zhu_bridson_particles(pos, r, length(R, "R"), ra)
+
+
+def zhu_bridson_grid(positions, radius, R, origin, dx, shape) -> np.ndarray:
+    """Zhu–Bridson φ on a node grid: node (j, i) at origin + (i·dx, j·dx), shape (ny, nx).
+
+    Nodes with no particle within R get +R. Returns (ny, nx) float64, metres.
+    """
+    pos = positions_array(positions)
+    r, ra = _radius_args(radius, pos.shape[0])
+    o, d, s = grid_args(origin, dx, shape)
+    return _core.zhu_bridson_grid(pos, r, length(R, "R"), o, d, s, ra)
+
+
+def reconstruct_grid(
+    positions, phi_particles, radius, R, origin, dx, shape, offset=0.0, method="centroid", tau=None
+) -> np.ndarray:
+    """Level set on a grid from per-particle values (the reconstruction M of DESIGN §6).
+
+    method "centroid": φ(x) = |x − x̄(x)| + Σ w_i(x)(φ̂_i + offset) (exactly Zhu–Bridson when
+    φ̂ ≡ −radius and offset = 0); "softmin": −τ log Σ exp(−(|x − x_i| + φ̂_i + offset)/τ),
+    τ = radius/2 by default (0.25 d at the default radius). Lengths in metres.
+    """
+    pos = positions_array(positions)
+    phi = float_array(phi_particles, "phi_particles", 1)
+    if phi.shape[0] != pos.shape[0]:
+        raise ValueError(f"phi_particles has {phi.shape[0]} values for {pos.shape[0]} particles")
+    rad = length(radius, "radius")
+    t = 0.5 * rad if tau is None else length(tau, "tau")
+    off = float(offset)
+    if not np.isfinite(off):
+        raise ValueError("offset must be finite")
+    if method not in ("centroid", "softmin"):
+        raise ValueError(f"method must be 'centroid' or 'softmin', got {method!r}")
+    o, d, s = grid_args(origin, dx, shape)
+    return _core.reconstruct_grid(pos, phi, length(R, "R"), o, d, s, off, method, t)
+
+
+def isolines(field, origin, dx, level=0.0) -> list[np.ndarray]:
+    """Marching-squares isolines of a (ny, nx) node field at `level`.
+
+    Returns a list of (K, 2) float64 polylines in world coordinates (metres); closed loops
+    repeat their first point at the end.
+    """
+    f = np.asarray(field)
+    if f.dtype.type not in (np.float32, np.float64):
+        raise TypeError(f"field must be float32 or float64, got dtype {f.dtype}")
+    if f.ndim != 2:
+        raise ValueError(f"field must be 2-D (ny, nx), got shape {f.shape}")
+    if np.isnan(f).any():
+        raise ValueError("field contains NaN")
+    o, d, _ = grid_args(origin, dx, f.shape if f.size else (1, 1))
+    lv = float(level)
+    if not np.isfinite(lv):
+        raise ValueError("level must be finite")
+    return _core.isolines(np.ascontiguousarray(f, dtype=np.float64), o, d, lv)
+
+
+class Simulation(_core.Simulation):
+    """A running 2D SPH simulation (Rust core).
+
+    Per-particle arrays (`positions` (N, 2), `velocities` (N, 2), `density`, `pressure`
+    float32, `neighbors` int32, `active` uint8) are read-only numpy views into the simulation,
+    in particle-id order, refreshed in place after every step: copy them to keep a frame.
+    """
+
+    @classmethod
+    def from_scene(cls, scene: str | Path, spacing: float | None = None, seed: int = 0) -> Simulation:
+        """A simulation of a built-in scene name or a TOML path; `spacing` (m) overrides d."""
+        if spacing is not None:
+            spacing = length(spacing, "spacing")
+        if int(seed) < 0:
+            raise ValueError(f"seed must be non-negative, got {seed}")
+        return cls(scene_text(scene), spacing, int(seed))
+
+    def features(self, names=FEATURES) -> np.ndarray:
+        """(N, len(names)) float32 model inputs of the current frame, columns in `names` order."""
+        return frame_features(self.positions, self.pressure, self.density, self.neighbors, names)
+
+    def phi(self) -> np.ndarray:
+        """Ground-truth Zhu–Bridson φ_i of the current frame, (N,) float64, metres."""
+        p = self.params
+        return zhu_bridson_particles(self.positions, p["radius"], p["R"])
+
+
+def frame_features(positions, pressure, density, neighbors, names=FEATURES) -> np.ndarray:
+    """Stack per-particle arrays into (N, k) float32 model inputs in `names` order."""
+    cols = {
+        "x": lambda: positions[:, 0],
+        "y": lambda: positions[:, 1],
+        "p": lambda: pressure,
+        "rho": lambda: density,
+        "N": lambda: neighbors,
+    }
+    unknown = [n for n in names if n not in cols]
+    if unknown:
+        raise ValueError(f"unknown feature(s) {unknown}; known: {', '.join(FEATURES)}")
+    return np.stack([np.asarray(cols[n](), dtype=np.float32) for n in names], axis=1)
+
+
+class Model:
+    """A per-particle level-set model run natively (no PyTorch). Use `load_model(path)`."""
+
+    def __init__(self, core: _core.Model, path: Path | None = None):
+        self._core = core
+        self.path = path
+
+    @property
+    def features(self) -> list[str]:
+        return list(self._core.features)
+
+    @property
+    def arch(self) -> str:
+        return self._core.arch
+
+    @property
+    def offset_c(self) -> float:
+        """Calibration offset c (metres) added to φ̂ before the reconstruction."""
+        return self._core.offset_c
+
+    @property
+    def layers(self) -> list[int]:
+        return list(self._core.layers)
+
+    @property
+    def metadata(self) -> dict[str, str]:
+        return dict(self._core.metadata)
+
+    def predict(self, features) -> np.ndarray:
+        """φ̂ in metres (without the offset) for (N, k) features or a `Simulation` frame."""
+        if isinstance(features, _core.Simulation):
+            X = frame_features(
+                features.positions, features.pressure, features.density, features.neighbors,
+                self.features,
+            )
+        else:
+            X = np.asarray(features)
+            if X.dtype.type not in (np.float32, np.float64):
+                raise TypeError(f"features must be float32 or float64, got dtype {X.dtype}")
+            if X.ndim != 2 or X.shape[1] != len(self.features):
+                raise ValueError(
+                    f"features must have shape (N, {len(self.features)}) with columns "
+                    f"{', '.join(self.features)}; got {X.shape}"
+                )
+            X = np.ascontiguousarray(X, dtype=np.float32)
+        return self._core.predict(X)
+
+    def __repr__(self) -> str:
+        return f"Model(arch={self.arch!r}, layers={self.layers}, features={self.features})"
+
+
+def load_model(path: str | Path) -> Model:
+    """Load a model file (safetensors + metadata) for native inference."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"model file not found: {p}")
+    return Model(_core.Model.from_bytes(p.read_bytes()), p)

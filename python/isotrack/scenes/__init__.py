@@ -1,0 +1,28 @@
+"""Built-in scenes (TOML files shipped with the package) and scene lookup."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+SCENE_DIR = Path(__file__).parent
+#: Scenes used to evaluate models; never used for training.
+TEST_SCENES = ("pool_mouse", "dam_break", "falling_water", "bunny", "double_dam_break")
+TRAIN_SCENES = ("train",)
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenes, sorted."""
+    return sorted(p.stem for p in SCENE_DIR.glob("*.toml"))
+
+
+def scene_text(scene: str | Path) -> str:
+    """TOML text of a built-in scene name or a path to a TOML file."""
+    s = str(scene)
+    if s in builtin_names():
+        return (SCENE_DIR / f"{s}.toml").read_text()
+    p = Path(s)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise FileNotFoundError(f"scene file not found: {p}")
+        return p.read_text()
+    raise ValueError(f"unknown scene {s!r}; built-in scenes: {', '.join(builtin_names())}")

@@ -1,0 +1,179 @@
+"""`isotrack simulate`: run a scene and write every frame to HDF5 (DESIGN §5).
+
+The file is written in place, frame by frame: after each frame its datasets are filled, the
+`frames_completed` attribute is advanced and the file is flushed. Ctrl-C or SIGTERM stops
+at a frame boundary and leaves a readable file; `resume=True` continues such a file and
+produces exactly the frames an uninterrupted run would (the state is float32, stored whole).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+from contextlib import contextmanager
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import Simulation, __version__, zhu_bridson_particles
+from .progress import progress_bar
+
+FORMAT_VERSION = 1
+
+
+class Interrupted(Exception):
+    """Raised when a run was stopped by SIGINT/SIGTERM after saving what it had."""
+
+
+@contextmanager
+def stop_on_signals():
+    """Turn SIGTERM (and SIGINT) into KeyboardInterrupt while a job runs."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _check_writable(out: Path, force: bool, resume: bool) -> None:
+    if out.exists() and not (force or resume):
+        raise FileExistsError(f"{out} exists; pass --force to overwrite or --resume to continue it")
+    if out.exists() and out.is_dir():
+        raise IsADirectoryError(f"{out} is a directory")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise FileNotFoundError(f"output directory {parent} does not exist")
+
+
+def read_frames_completed(f: h5py.File) -> int:
+    return int(f.attrs.get("frames_completed", 0))
+
+
+def simulate_to_h5(
+    scene: str | Path,
+    out: str | Path,
+    frames: int | None = None,
+    spacing: float | None = None,
+    seed: int = 0,
+    force: bool = False,
+    resume: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Simulate `scene` for `frames` frames (frame 0 is the initial state) into `out`.
+
+    Returns the output path. Raises `Interrupted` after a clean stop on SIGINT/SIGTERM.
+    """
+    out = Path(out)
+    _check_writable(out, force, resume)
+    sim = Simulation.from_scene(scene, spacing=spacing, seed=seed)
+    F = int(frames if frames is not None else sim.scene_frames)
+    if F < 1:
+        raise ValueError(f"frames must be at least 1, got {F}")
+    n = len(sim)
+    p = sim.params
+    start = 0
+    if resume and out.exists():
+        f = h5py.File(out, "r+")
+        try:
+            _check_resumable(f, sim, F, seed)
+        except Exception:
+            f.close()
+            raise
+        start = read_frames_completed(f)
+        if start > 0:
+            k = start - 1
+            sim.set_state(f["positions"][k], f["velocities"][k], float(f["time"][k]), k)
+    else:
+        tmp = out.with_name(out.name + ".tmp")
+        f = h5py.File(tmp, "w")
+        _create_layout(f, sim, F, seed)
+        f.close()
+        tmp.replace(out)  # the empty layout appears atomically
+        f = h5py.File(out, "r+")
+    try:
+        with stop_on_signals(), progress_bar(f"simulate {sim.scene_name}", F, progress) as bar:
+            bar.advance(start)
+            for k in range(start, F):
+                if k > 0:
+                    sim.step_frame()
+                _write_frame(f, k, sim, p)
+                f.attrs["frames_completed"] = k + 1
+                f.flush()
+                bar.advance(1)
+    except KeyboardInterrupt:
+        done = read_frames_completed(f)
+        f.close()
+        raise Interrupted(f"stopped after {done} of {F} frames; {out} holds them (resume with --resume)")
+    f.close()
+    return out
+
+
+def _create_layout(f: h5py.File, sim: Simulation, F: int, seed: int) -> None:
+    n = len(sim)
+    p = sim.params
+    ch = (1, n)
+    f.create_dataset("positions", (F, n, 2), dtype="f4", chunks=(1, n, 2))
+    f.create_dataset("velocities", (F, n, 2), dtype="f4", chunks=(1, n, 2))
+    for name in ("density", "pressure", "phi"):
+        f.create_dataset(name, (F, n), dtype="f4", chunks=ch)
+    f.create_dataset("neighbors", (F, n), dtype="i4", chunks=ch)
+    f.create_dataset("active", (F, n), dtype="u1", chunks=ch)
+    f.create_dataset("time", (F,), dtype="f8")
+    f.create_dataset("boundary", data=sim.boundary_positions)
+    a = f.attrs
+    a["scene"] = sim.scene_name
+    a["scene_toml"] = sim.scene_toml
+    a["seed"] = seed
+    for key in ("d", "h", "R", "radius", "mass", "rho0", "k", "mu", "frame_dt"):
+        a[key] = p[key]
+    a["dt"] = 0.0  # mean time step, filled in as frames complete
+    a["domain"] = np.asarray(p["domain"], dtype=np.float64)
+    a["obstacles"] = json.dumps([o.tolist() for o in sim.obstacles])
+    a["frames"] = F
+    a["frames_completed"] = 0
+    a["isotrack_version"] = __version__
+    a["format_version"] = FORMAT_VERSION
+
+
+def _write_frame(f: h5py.File, k: int, sim: Simulation, p: dict) -> None:
+    f["positions"][k] = sim.positions
+    f["velocities"][k] = sim.velocities
+    f["density"][k] = sim.density
+    f["pressure"][k] = sim.pressure
+    f["neighbors"][k] = sim.neighbors
+    f["active"][k] = sim.active
+    f["phi"][k] = zhu_bridson_particles(sim.positions, p["radius"], p["R"]).astype(np.float32)
+    f["time"][k] = sim.time
+    if sim.time > 0:
+        f.attrs["dt"] = sim.time / max(sim.steps, 1)
+
+
+def _check_resumable(f: h5py.File, sim: Simulation, F: int, seed: int) -> None:
+    a = f.attrs
+    if a.get("scene_toml") != sim.scene_toml or int(a.get("seed", -1)) != seed:
+        raise ValueError("cannot resume: the file was written from another scene or seed")
+    if f["positions"].shape != (int(a["frames"]), len(sim), 2) or not np.isclose(a["d"], sim.params["d"]):
+        raise ValueError("cannot resume: the particle count or spacing differs")
+    if int(a["frames"]) != F:
+        raise ValueError(f"cannot resume: the file was created for {int(a['frames'])} frames, not {F}")
+
+
+def open_run(path: str | Path) -> h5py.File:
+    """Open a simulation file for reading, with a clear error for anything that is not one."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"simulation file not found: {p}")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as e:
+        raise ValueError(f"{p} is not a readable HDF5 file ({e})") from None
+    missing = [k for k in ("positions", "density", "pressure", "neighbors", "time") if k not in f]
+    if missing or "frames_completed" not in f.attrs:
+        f.close()
+        raise ValueError(f"{p} is not an isotrack simulation file (missing {missing or 'attributes'})")
+    return f
