@@ -107,6 +107,106 @@ def cmd_export_vtk(args) -> int:
     return 0
 
 
+def cmd_dataset(args) -> int:
+    from .dataset import build_dataset
+    from .evaluate import ensure_run
+
+    runs_dir = args.runs_dir or args.out.parent / "runs"
+    sims = [ensure_run(s, runs_dir, args.frames or _scene_frames(s), not args.quiet, args.seed)
+            for s in args.scenes]
+    info = build_dataset(sims, args.out, split=args.split, val_fraction=args.val_fraction,
+                         seed=args.seed, block_frames=args.block_frames)
+    print(f"wrote {args.out}: {info['samples']} samples ({info['n_train']} train, "
+          f"{info['n_val']} validation)")
+    return 0
+
+
+def _scene_frames(scene: str) -> int:
+    from . import Simulation
+
+    return Simulation.from_scene(scene).scene_frames
+
+
+def cmd_features(args) -> int:
+    from .features import feature_study
+
+    res = feature_study(args.dataset, args.out, max_rows=args.max_rows)
+    for k, v in res["files"].items():
+        print(f"wrote {v}")
+    return 0
+
+
+def cmd_train(args) -> int:
+    from . import modelfile
+    from .evaluate import ensure_run, fit_offset, model_predictor
+    from .train import train
+
+    summary = train(args.model, args.data, args.out, epochs=args.epochs, lr=args.lr,
+                    batch_size=args.batch_size, patience=args.patience, features=args.features,
+                    device=args.device, seed=args.seed, resume=args.resume,
+                    hidden_size=args.hidden_size, max_samples=args.max_samples,
+                    progress=not args.quiet)
+    if not args.no_offset:
+        import h5py
+
+        with h5py.File(args.data, "r") as f:
+            import json as _json
+
+            scenes = _json.loads(f.attrs["scenes"])
+        run = ensure_run(scenes[0], args.data.parent / "runs", _scene_frames(scenes[0]),
+                         not args.quiet)
+        with h5py.File(run, "r") as f:
+            d = float(f.attrs["d"])
+        c = fit_offset([run], model_predictor(args.model, args.out).predict, d)
+        modelfile.set_offset(args.out, c)
+        print(f"offset c = {c / d:+.3f} d (fitted on training frames)")
+    print(f"wrote {args.out} ({args.out.stat().st_size} bytes); "
+          f"val loss {summary.get('val_loss', float('nan')):.4g}")
+    return 0
+
+
+def cmd_ablation(args) -> int:
+    from .train import ablation
+
+    res = ablation(args.data, args.out, epochs=args.epochs, lr=args.lr, device=args.device,
+                   max_samples=args.max_samples, progress=not args.quiet, resume=args.resume)
+    for v in res["files"].values():
+        print(f"wrote {v}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    if args.format != "onnx":
+        raise CliError(f"unknown export format {args.format!r}; supported: onnx")
+    from .onnx_export import export_onnx
+
+    out = args.out or args.model.with_suffix(".onnx")
+    export_onnx(args.model, out, opset=args.opset)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from .evaluate import evaluate
+
+    rows = evaluate(args.models, args.scenes, args.out, runs_dir=args.runs_dir,
+                    frames=args.frames, progress=not args.quiet)
+    from .evaluate import summary_markdown
+
+    print(summary_markdown(rows))
+    print(f"wrote {args.out / 'summary.md'}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    preset = "tiny" if args.tiny else "quick" if args.quick else "full"
+    report = reproduce(args.out, preset=preset, progress=not args.quiet, device=args.device)
+    print(f"report: {report} (and {report.with_suffix('.html')})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -148,6 +248,83 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_export_vtk)
+
+    p = sub.add_parser("dataset", help="build the per-particle dataset (x, y, p, rho, N -> phi)")
+    p.add_argument("--scenes", type=_str_list, default=["train"], help="training scenes")
+    p.add_argument("--out", type=Path, required=True, help="output dataset .h5")
+    p.add_argument("--frames", type=_positive_int, default=None, help="frames per scene")
+    p.add_argument("--split", choices=["blocks", "random"], default="blocks",
+                   help="validation split: contiguous frame blocks (default) or per sample")
+    p.add_argument("--val-fraction", type=float, default=0.3)
+    p.add_argument("--block-frames", type=_positive_int, default=50)
+    p.add_argument("--seed", type=_nonneg_int, default=0)
+    p.add_argument("--runs-dir", type=Path, default=None,
+                   help="where the simulation files go (default: OUT's folder/runs)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_dataset)
+
+    p = sub.add_parser("features", help="feature correlation heat map and statistics")
+    p.add_argument("dataset", type=Path)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--max-rows", type=_positive_int, default=2_000_000)
+    p.set_defaults(func=cmd_features)
+
+    p = sub.add_parser("train", help="train a model and write its model file")
+    p.add_argument("--model", choices=["linear", "one_layer", "proposed", "deep", "lstm"],
+                   default="proposed")
+    p.add_argument("--data", type=Path, required=True, help="dataset .h5")
+    p.add_argument("--out", type=Path, required=True, help="model .safetensors")
+    p.add_argument("--epochs", type=_positive_int, default=200)
+    p.add_argument("--lr", type=_positive_float, default=1e-4)
+    p.add_argument("--batch-size", type=_positive_int, default=4096)
+    p.add_argument("--patience", type=_positive_int, default=20)
+    p.add_argument("--features", type=_str_list, default=None, help="e.g. x,y,p,rho,N")
+    p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu, cuda")
+    p.add_argument("--seed", type=_nonneg_int, default=0)
+    p.add_argument("--hidden-size", type=_positive_int, default=1000, help="LSTM hidden size")
+    p.add_argument("--max-samples", type=_positive_int, default=None)
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    p.add_argument("--no-offset", action="store_true", help="skip fitting the offset c")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("ablation", help="retrain the proposed model without each feature")
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--epochs", type=_positive_int, default=200)
+    p.add_argument("--lr", type=_positive_float, default=1e-4)
+    p.add_argument("--max-samples", type=_positive_int, default=None)
+    p.add_argument("--device", default="auto")
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_ablation)
+
+    p = sub.add_parser("export", help="export a model for middleware (ONNX)")
+    p.add_argument("model", type=Path, help="model .safetensors")
+    p.add_argument("--format", default="onnx")
+    p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--opset", type=_positive_int, default=15)
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("evaluate", help="learned vs ground-truth isolines on test scenes")
+    p.add_argument("--models", type=Path, required=True, help="directory of model files")
+    p.add_argument("--scenes", type=_str_list,
+                   default=["pool_mouse", "dam_break", "falling_water", "bunny",
+                            "double_dam_break"])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--frames", type=_positive_int, default=600)
+    p.add_argument("--runs-dir", type=Path, default=None)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("reproduce", help="the whole study end to end into a report")
+    p.add_argument("--out", type=Path, required=True)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="reduced scale (under 15 minutes)")
+    g.add_argument("--tiny", action="store_true", help="a few frames and epochs (tests)")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_reproduce)
 
     for register in _EXTRA:
         register(sub)

@@ -240,7 +240,15 @@ fn shape_polygon(
 impl Scene {
     /// Parse and validate a scene; `spacing` overrides the file's `spacing` (the resolution).
     pub fn parse(toml_text: &str, spacing: Option<f64>) -> Result<Scene> {
-        let file: SceneFile = toml::from_str(toml_text).map_err(|e| scene_err(e.to_string().trim().to_string()))?;
+        let file: SceneFile = toml::from_str(toml_text).map_err(|e| {
+            // One line: "line L: <what is wrong>" (the key is named in the message).
+            let line = e.span().map(|s| toml_text[..s.start.min(toml_text.len())].matches('\n').count() + 1);
+            let msg = e.message().trim().replace('\n', " ");
+            match line {
+                Some(l) => scene_err(format!("line {l}: {msg}")),
+                None => scene_err(msg),
+            }
+        })?;
         let d = spacing.unwrap_or(file.spacing);
         if !(d.is_finite() && d > 0.0) {
             return Err(scene_err(format!("spacing must be a positive length in metres, got {d}")));

@@ -1,0 +1,276 @@
+"""`isotrack evaluate`: learned (red) against ground-truth (black) isolines on the test
+scenes — per-frame RMSE of φ̂, isoline distance (mean and Hausdorff, in d), IoU, flicker,
+overlays, an animation per scene and a summary table (paper §5, DESIGN §2)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from . import frame_features, isolines, load_model  # noqa: E402
+from .metrics import iou, isoline_distance, rmse  # noqa: E402
+from .progress import progress_bar  # noqa: E402
+from .simulate import open_run, simulate_to_h5  # noqa: E402
+from .surface import ground_truth_field, learned_field, read_frame  # noqa: E402
+
+MODEL_ORDER = ("linear", "one_layer", "proposed", "deep", "lstm")
+COLORS = {"linear": "#8c564b", "one_layer": "#1f77b4", "proposed": "#d62728", "deep": "#9467bd",
+          "lstm": "#2ca02c"}
+
+
+@dataclass
+class Predictor:
+    """Per-particle predictions for a whole run: `predict(f) -> (F, N)` φ̂ in metres."""
+
+    name: str
+    predict: Callable
+    offset: float
+
+
+def model_predictor(name: str, path: Path, warmup: int = 3) -> Predictor:
+    """A model file as a predictor: native Rust inference for MLPs, PyTorch for the LSTM
+    (warmed up with ground truth for `warmup` frames, then fed its own predictions)."""
+    from .modelfile import load_model_file
+
+    _, meta = load_model_file(path)
+    if meta["arch"] == "lstm":
+        from .train import lstm_rollout
+
+        def predict(f):
+            n = int(f.attrs["frames_completed"])
+            feats = np.stack([_features(f, k, meta["features"]) for k in range(n)])
+            return lstm_rollout(path, feats, f["phi"][:n], warmup=warmup).astype(np.float64)
+
+        return Predictor(name, predict, float(meta["offset_c"]))
+    m = load_model(path)
+
+    def predict(f):
+        n = int(f.attrs["frames_completed"])
+        return np.stack([m.predict(_features(f, k, m.features)) for k in range(n)]).astype(np.float64)
+
+    return Predictor(name, predict, m.offset_c)
+
+
+def _features(f, k, names):
+    return frame_features(f["positions"][k], f["pressure"][k], f["density"][k],
+                          f["neighbors"][k], names)
+
+
+def ground_truth_predictor(name="cheat", offset=0.0) -> Predictor:
+    """The "cheating" model: returns the ground-truth φ_i (zero RMSE by construction)."""
+    return Predictor(name, lambda f: f["phi"][: int(f.attrs["frames_completed"])].astype(float),
+                     offset)
+
+
+def fit_offset(runs, predict_run: Callable, d: float, candidates=None, max_frames=12) -> float:
+    """The calibration offset c (metres) minimising the mean symmetric isoline distance to
+    ground truth over frames of the training runs (DESIGN §2; the paper added 0.1)."""
+    cands = np.linspace(-0.6, 0.2, 17) * d if candidates is None else np.asarray(candidates)
+    score = np.zeros(len(cands))
+    for run in runs:
+        with open_run(run) as f:
+            n = int(f.attrs["frames_completed"])
+            phis = predict_run(f)
+            ks = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
+            for k in ks:
+                fr = read_frame(f, int(k))
+                gt, origin, dx = ground_truth_field(fr, 0.5)
+                gl = isolines(gt, origin, dx)
+                for ci, c in enumerate(cands):
+                    lf, _, _ = learned_field(fr, phis[k], float(c), 0.5)
+                    dist = isoline_distance(isolines(lf, origin, dx), gl, fr.params["d"])[0]
+                    score[ci] += min(dist, 10.0)
+    return float(cands[int(np.argmin(score))])
+
+
+def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: int = 0) -> Path:
+    """The simulation file of a scene, simulated (or resumed) when missing or incomplete."""
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    path = runs_dir / f"{Path(scene).stem}.h5"
+    if path.exists():
+        try:
+            with open_run(path) as f:
+                if int(f.attrs["frames_completed"]) >= frames and int(f.attrs["frames"]) == frames:
+                    return path
+        except ValueError:
+            pass
+        simulate_to_h5(scene, path, frames=frames, seed=seed, resume=True, progress=progress)
+        return path
+    return simulate_to_h5(scene, path, frames=frames, seed=seed, progress=progress)
+
+
+def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_frames=None,
+                   dx_factor=0.5, animate=True, progress=True) -> dict:
+    """All metrics and pictures of one scene; returns {model: summary row}."""
+    from .render import animate_run, frame_figure
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows: dict[str, list[dict]] = {p.name: [] for p in predictors}
+    with open_run(run) as f:
+        scene = str(f.attrs["scene"])
+        n = int(f.attrs["frames_completed"])
+        d = float(f.attrs["d"])
+        obstacles = json.loads(f.attrs.get("obstacles", "[]"))
+        phis = {p.name: p.predict(f) for p in predictors}
+        prev_truth, prev_learned = None, {}
+        fl = {p.name: [] for p in predictors}
+        with progress_bar(f"evaluate {scene}", n, progress) as bar:
+            for k in range(n):
+                fr = read_frame(f, k)
+                gt, origin, dx = ground_truth_field(fr, dx_factor)
+                gl = isolines(gt, origin, dx)
+                for p in predictors:
+                    lf, _, _ = learned_field(fr, phis[p.name][k], p.offset, dx_factor)
+                    ll = isolines(lf, origin, dx)
+                    mean_d, haus = isoline_distance(ll, gl, d)
+                    rows[p.name].append({
+                        "frame": k, "time": fr.time, "rmse": rmse(fr.phi, phis[p.name][k]),
+                        "rmse_d": rmse(fr.phi, phis[p.name][k]) / d, "mean_dist_d": mean_d,
+                        "hausdorff_d": haus, "iou": iou(lf, gt),
+                    })
+                    if prev_truth is not None:
+                        fl[p.name].append(abs(iou(prev_learned[p.name], lf) - iou(prev_truth, gt)))
+                    prev_learned[p.name] = lf
+                prev_truth = gt
+                bar.advance()
+        _write_rows(out / f"{scene}_metrics.csv", rows)
+        _rmse_plot(out / f"{scene}_rmse.png", scene, rows)
+        ks = overlay_frames if overlay_frames is not None else sorted({n // 4, n // 2, n - 1})
+        for k in [k for k in ks if 0 <= k < n]:
+            fr = read_frame(f, k)
+            gt, origin, dx = ground_truth_field(fr, dx_factor)
+            gl = isolines(gt, origin, dx)
+            for p in predictors:
+                lf, _, _ = learned_field(fr, phis[p.name][k], p.offset, dx_factor)
+                fig, _ = frame_figure(fr, scene, obstacles, color_by="plain", lines_black=gl,
+                                      lines_red=isolines(lf, origin, dx),
+                                      title_extra=f" — {p.name} (red) vs ground truth (black)")
+                fig.savefig(out / f"{scene}_{p.name}_{k:05d}.png")
+                plt.close(fig)
+        if animate and predictors:
+            main = next((p for p in predictors if p.name == "proposed"), predictors[0])
+
+            def overlay(k, fr):
+                gt, origin, dx = ground_truth_field(fr, dx_factor)
+                lf, _, _ = learned_field(fr, phis[main.name][k], main.offset, dx_factor)
+                return isolines(gt, origin, dx), isolines(lf, origin, dx)
+
+            animate_run(f, out / f"{scene}_{main.name}.gif", obstacles, dx_factor, 60, progress,
+                        overlay=overlay)
+    summary = {}
+    for p in predictors:
+        r = rows[p.name]
+        summary[p.name] = {
+            "scene": scene, "model": p.name, "frames": n,
+            "rmse_mean_d": float(np.mean([x["rmse_d"] for x in r])),
+            "rmse_worst_d": float(np.max([x["rmse_d"] for x in r])),
+            "mean_dist_mean_d": float(np.mean([x["mean_dist_d"] for x in r])),
+            "mean_dist_worst_d": float(np.max([x["mean_dist_d"] for x in r])),
+            "hausdorff_mean_d": float(np.mean([x["hausdorff_d"] for x in r])),
+            "hausdorff_worst_d": float(np.max([x["hausdorff_d"] for x in r])),
+            "iou_mean": float(np.mean([x["iou"] for x in r])),
+            "iou_worst": float(np.min([x["iou"] for x in r])),
+            "flicker": float(np.mean(fl[p.name])) if fl[p.name] else 0.0,
+            "rmse_first_half_d": float(np.mean([x["rmse_d"] for x in r[: max(1, n // 2)]])),
+            "rmse_second_half_d": float(np.mean([x["rmse_d"] for x in r[n // 2:]] or [0.0])),
+        }
+    return summary
+
+
+def _write_rows(path: Path, rows: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["model", "frame", "time", "rmse_m", "rmse_d", "mean_dist_d", "hausdorff_d",
+                    "iou"])
+        for name, rs in rows.items():
+            for r in rs:
+                w.writerow([name, r["frame"], f"{r['time']:.6f}", f"{r['rmse']:.6e}",
+                            f"{r['rmse_d']:.6f}", f"{r['mean_dist_d']:.6f}",
+                            f"{r['hausdorff_d']:.6f}", f"{r['iou']:.6f}"])
+    tmp.replace(path)
+
+
+def _rmse_plot(path: Path, scene: str, rows: dict) -> None:
+    fig, ax = plt.subplots(figsize=(8, 3.5), dpi=110)
+    for name, rs in rows.items():
+        ax.plot([r["frame"] for r in rs], [r["rmse_d"] for r in rs], label=name,
+                color=COLORS.get(name), lw=1.2)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("RMSE of φ̂ (units of d)")
+    ax.set_title(f"{scene}: per-frame RMSE (cf. paper Fig. 7, 18)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+SUMMARY_COLS = ["scene", "model", "frames", "rmse_mean_d", "mean_dist_mean_d",
+                "mean_dist_worst_d", "hausdorff_mean_d", "hausdorff_worst_d", "iou_mean",
+                "iou_worst", "flicker", "rmse_first_half_d", "rmse_second_half_d"]
+
+
+def write_summary(out: Path, summaries: list[dict]) -> tuple[Path, Path]:
+    csv_path, md_path = out / "summary.csv", out / "summary.md"
+    with open(csv_path.with_suffix(".tmp"), "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=SUMMARY_COLS, extrasaction="ignore")
+        w.writeheader()
+        for s in summaries:
+            w.writerow(s)
+    csv_path.with_suffix(".tmp").replace(csv_path)
+    md_path.write_text(summary_markdown(summaries))
+    return csv_path, md_path
+
+
+def summary_markdown(summaries: list[dict]) -> str:
+    head = ("| scene | model | RMSE (d) | isoline dist mean / worst (d) | Hausdorff mean / worst (d)"
+            " | IoU mean / worst | flicker |\n|---|---|---|---|---|---|---|\n")
+    body = "".join(
+        f"| {s['scene']} | {s['model']} | {s['rmse_mean_d']:.4f} | {s['mean_dist_mean_d']:.3f} / "
+        f"{s['mean_dist_worst_d']:.3f} | {s['hausdorff_mean_d']:.2f} / {s['hausdorff_worst_d']:.2f}"
+        f" | {s['iou_mean']:.4f} / {s['iou_worst']:.4f} | {s['flicker']:.4f} |\n"
+        for s in summaries
+    )
+    return head + body
+
+
+def find_models(models_dir: Path) -> dict[str, Path]:
+    """Model files in a directory, keyed by their stem (linear, one_layer, proposed...)."""
+    if not models_dir.is_dir():
+        raise FileNotFoundError(f"models directory not found: {models_dir}")
+    found = {p.stem: p for p in sorted(models_dir.glob("*.safetensors"))}
+    if not found:
+        raise ValueError(f"no .safetensors model files in {models_dir}")
+    order = [m for m in MODEL_ORDER if m in found] + [m for m in found if m not in MODEL_ORDER]
+    return {m: found[m] for m in order}
+
+
+def evaluate(models_dir, scenes, out, runs_dir=None, frames=600, progress=True,
+             overlay_frames=None, animate=True, train_scenes=("train",)) -> list[dict]:
+    """Evaluate every model in `models_dir` on `scenes`; writes per-scene files and the
+    summary into `out`. Refuses scenes that were used for training."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    clash = sorted(set(scenes) & set(train_scenes))
+    if clash:
+        raise ValueError(f"scene(s) {clash} were used for training and cannot be test scenes")
+    runs_dir = Path(runs_dir) if runs_dir else out / "runs"
+    preds = [model_predictor(name, path) for name, path in find_models(Path(models_dir)).items()]
+    summaries = []
+    for scene in scenes:
+        run = ensure_run(scene, runs_dir, frames, progress)
+        summaries.extend(evaluate_scene(run, preds, out / Path(scene).stem,
+                                        overlay_frames=overlay_frames, animate=animate,
+                                        progress=progress).values())
+    write_summary(out, summaries)
+    return summaries

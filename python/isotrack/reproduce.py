@@ -1,0 +1,382 @@
+"""`isotrack reproduce`: the whole study end to end, into one report.
+
+simulate every scene → dataset → correlation heat map → train linear, one_layer, proposed,
+deep, lstm → fit each model's offset c on training frames → feature ablation → evaluation
+on the five test scenes → timing table (paper scale, 10k, 100k particles) and model sizes
+and load times → `index.md` and `index.html`. Every step writes its outputs atomically and
+is skipped when they already exist, so an interrupted run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import re
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import (
+    Simulation,
+    isolines,
+    load_model,
+    reconstruct_grid,
+    zhu_bridson_grid,
+    zhu_bridson_particles,
+)
+from .scenes import TEST_SCENES
+from .surface import domain_grid
+
+
+@dataclass
+class Preset:
+    train_frames: int
+    test_frames: int
+    epochs: int
+    ablation_epochs: int
+    lstm_hidden: int
+    lstm_epochs: int
+    max_samples: int | None
+    lstm_max_samples: int | None
+    timing_sizes: tuple[int, ...]
+    lr: float = 1e-4
+
+
+PRESETS = {
+    # The full study: the paper's 3900-frame training scene; about two hours on 2 cores.
+    "full": Preset(3900, 600, 200, 100, 1000, 20, 1_500_000, 200_000, (1500, 10_000, 100_000)),
+    # Same pipeline at reduced scale: under 15 minutes.
+    "quick": Preset(400, 150, 25, 10, 64, 3, 200_000, 30_000, (1500, 10_000)),
+    # For the test suite: seconds.
+    "tiny": Preset(16, 6, 2, 1, 8, 1, 5_000, 2_000, (1500,), lr=1e-3),
+}
+
+
+def _done(path: Path) -> bool:
+    return path.exists() and path.stat().st_size > 0
+
+
+def reproduce(out, preset: str = "full", progress: bool = True, device: str = "auto") -> Path:
+    """Run the study with a preset ("full", "quick", "tiny"); returns the report path."""
+    from . import modelfile
+    from .dataset import build_dataset, dataset_info
+    from .evaluate import (
+        ensure_run,
+        evaluate_scene,
+        fit_offset,
+        model_predictor,
+        write_summary,
+    )
+    from .features import feature_study
+    from .train import ablation, train
+
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    P = PRESETS[preset]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, models_dir = out / "runs", out / "models"
+    models_dir.mkdir(exist_ok=True)
+    log = {"preset": preset, "settings": asdict(P), "steps": {}}
+
+    def step(name):
+        log["steps"][name] = time.time()
+        if progress:
+            print(f"== {name}")
+
+    step("simulate")
+    train_run = ensure_run("train", runs, P.train_frames, progress)
+    test_runs = {s: ensure_run(s, runs, P.test_frames, progress) for s in TEST_SCENES}
+
+    step("dataset")
+    data = out / "data" / "train.h5"
+    data.parent.mkdir(exist_ok=True)
+    if not _done(data):
+        build_dataset([train_run], data, split="blocks", seed=0,
+                      block_frames=max(2, min(50, P.train_frames // 10)))
+    info = dataset_info(data)
+
+    step("features")
+    feat_dir = out / "features"
+    if not _done(feat_dir / "correlation.csv"):
+        feature_study(data, feat_dir, max_rows=2_000_000)
+
+    step("train")
+    summaries = {}
+    for arch in ("linear", "one_layer", "proposed", "deep", "lstm"):
+        path = models_dir / f"{arch}.safetensors"
+        if not _done(path):
+            lstm = arch == "lstm"
+            train(arch, data, path, epochs=P.lstm_epochs if lstm else P.epochs, lr=P.lr,
+                  device=device, progress=progress, resume=True,
+                  hidden_size=P.lstm_hidden,
+                  max_samples=P.lstm_max_samples if lstm else P.max_samples)
+            pred = model_predictor(arch, path)
+            c = fit_offset([train_run], pred.predict, float(_attr(train_run, "d")))
+            modelfile.set_offset(path, c)
+        _, meta = modelfile.load_model_file(path)
+        summaries[arch] = {"offset_c_d": meta["offset_c"] / float(_attr(train_run, "d")),
+                           "training": meta.get("training", {}), "bytes": path.stat().st_size}
+
+    step("ablation")
+    abl_dir = out / "ablation"
+    if not _done(abl_dir / "ablation.md"):
+        ablation(data, abl_dir, epochs=P.ablation_epochs, lr=P.lr, device=device,
+                 progress=progress, max_samples=P.max_samples, resume=True)
+
+    step("evaluate")
+    eval_dir = out / "evaluation"
+    scenes_in_data = set(info.get("scenes", []))
+    clash = scenes_in_data & set(TEST_SCENES)
+    if clash:
+        raise RuntimeError(f"test scenes {sorted(clash)} appear in the training dataset")
+    if not _done(eval_dir / "summary.md"):
+        preds = [model_predictor(a, models_dir / f"{a}.safetensors")
+                 for a in ("linear", "one_layer", "proposed", "deep", "lstm")]
+        rows = []
+        for s, run in test_runs.items():
+            rows.extend(evaluate_scene(run, preds, eval_dir / s, progress=progress).values())
+        eval_dir.mkdir(exist_ok=True)
+        write_summary(eval_dir, rows)
+        (eval_dir / "summary.json").write_text(json.dumps(rows, indent=1))
+
+    step("timings")
+    timing_path = out / "timings.json"
+    if not _done(timing_path):
+        t = timings(models_dir, P.timing_sizes)
+        timing_path.write_text(json.dumps(t, indent=1))
+
+    step("report")
+    log["finished"] = time.time()
+    (out / "reproduce_log.json").write_text(json.dumps(log, indent=1, default=str))
+    return write_report(out, summaries, info)
+
+
+def _attr(run: Path, key: str):
+    import h5py
+
+    with h5py.File(run, "r") as f:
+        return f.attrs[key]
+
+
+def _median_time(fn, repeats=3) -> float:
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def timings(models_dir: Path, sizes) -> dict:
+    """Per-frame cost of each stage at each size (dam break with a resolution override),
+    and model file sizes and load-to-first-prediction times."""
+    model = load_model(models_dir / "proposed.safetensors")
+    rows = []
+    base = Simulation.from_scene("dam_break")
+    n0, d0 = len(base), base.params["d"]
+    for n in sizes:
+        sim = Simulation.from_scene("dam_break", spacing=d0 * np.sqrt(n0 / n))
+        sim.step_frame(2)
+        p = sim.params
+        dx = 0.5 * p["d"]
+        origin, shape = domain_grid(p["domain"], dx)
+        X = sim.features(model.features)
+        phi_hat = model.predict(X).astype(np.float64)
+        field = zhu_bridson_grid(sim.positions, p["radius"], p["R"], origin, dx, shape)
+        rows.append({
+            "particles": len(sim),
+            "grid_nodes": shape[0] * shape[1],
+            "sim_frame_ms": 1e3 * _median_time(lambda: sim.step_frame(), 2),
+            "zb_particles_ms": 1e3 * _median_time(
+                lambda: zhu_bridson_particles(sim.positions, p["radius"], p["R"])),
+            "inference_ms": 1e3 * _median_time(lambda: model.predict(X)),
+            "zb_grid_ms": 1e3 * _median_time(
+                lambda: zhu_bridson_grid(sim.positions, p["radius"], p["R"], origin, dx, shape)),
+            "reconstruct_ms": 1e3 * _median_time(
+                lambda: reconstruct_grid(sim.positions, phi_hat, p["radius"], p["R"], origin, dx,
+                                         shape, offset=model.offset_c)),
+            "contour_ms": 1e3 * _median_time(lambda: isolines(field, origin, dx)),
+        })
+    loads = {}
+    for arch in ("proposed", "lstm"):
+        path = models_dir / f"{arch}.safetensors"
+        if arch == "proposed":
+            def load(path=path, X=X):
+                load_model(path).predict(X[:1])
+        else:
+            def load(path=path):
+                import torch
+
+                from .models import model_from_file
+
+                m, _ = model_from_file(path)
+                with torch.inference_mode():
+                    m(torch.zeros(1, 3, m.input_size if hasattr(m, "input_size") else 6))
+        try:
+            loads[arch] = {"bytes": path.stat().st_size, "load_ms": 1e3 * _median_time(load, 5)}
+        except Exception as e:  # the LSTM forward signature may differ; record, don't hide
+            loads[arch] = {"bytes": path.stat().st_size, "error": str(e)}
+    return {"per_frame": rows, "model_load": loads}
+
+
+def _table(rows: list[dict], cols: list[tuple[str, str]], fmt=".2f") -> str:
+    head = "| " + " | ".join(c[1] for c in cols) + " |\n|" + "---|" * len(cols) + "\n"
+    body = ""
+    for r in rows:
+        cells = []
+        for key, _ in cols:
+            v = r.get(key, "")
+            cells.append(f"{v:{fmt}}" if isinstance(v, float) else str(v))
+        body += "| " + " | ".join(cells) + " |\n"
+    return head + body
+
+
+def write_report(out: Path, summaries: dict, info: dict) -> Path:
+    """index.md and index.html with every figure and table beside the claim it tests."""
+    ev = out / "evaluation"
+    rows = json.loads((ev / "summary.json").read_text()) if (ev / "summary.json").exists() else []
+    t = json.loads((out / "timings.json").read_text())
+    by = {(r["scene"], r["model"]): r for r in rows}
+    prop = [r for r in rows if r["model"] == "proposed"]
+    md = ["# isotrack reproduction report", "",
+          f"Preset and settings: see `reproduce_log.json`. Dataset: {info.get('samples')} samples "
+          f"from scenes {info.get('scenes')} (train {info.get('n_train')}, validation "
+          f"{info.get('n_val')}).", ""]
+    md += ["## Feature correlation (paper Fig. 3)", "",
+           "Claim: density and neighbour count correlate strongly with the level set; x least.",
+           "", "![correlation](features/correlation.png)", ""]
+    if (out / "features" / "correlation.csv").exists():
+        md += ["```", (out / "features" / "correlation.csv").read_text().strip(), "```", ""]
+    md += ["## Models (paper §4)", "",
+           _table([{"model": k, "bytes": v["bytes"], "offset_c_d": v["offset_c_d"],
+                    "val_loss": v["training"].get("val_loss", float("nan")) if isinstance(
+                        v["training"], dict) else float("nan"),
+                    "epochs": v["training"].get("epochs_run", "") if isinstance(
+                        v["training"], dict) else ""}
+                   for k, v in summaries.items()],
+                  [("model", "model"), ("bytes", "file bytes"), ("offset_c_d", "offset c (d)"),
+                   ("val_loss", "val loss (std.)"), ("epochs", "epochs")], ".4g"),
+           "Claim: the proposed model file is under 30 kB.", ""]
+    for a in summaries:
+        if (out / "models" / f"{a}.loss.png").exists():
+            md += [f"![{a} loss](models/{a}.loss.png)", ""]
+    md += ["## Feature ablation (paper Table 2, Fig. 5)", "",
+           "Claim: removing density raises the loss most; removing x changes it least.", ""]
+    if (out / "ablation" / "ablation.md").exists():
+        md += [(out / "ablation" / "ablation.md").read_text(), "",
+               "![ablation](ablation/ablation_curves.png)", ""]
+    md += ["## Evaluation on the five test scenes (paper §5, Fig. 7–18)", "",
+           "Claims: the proposed model tracks the surface in every scene with no accumulating "
+           "error; linear regression and the LSTM diverge; the one-layer model is noisier.", ""]
+    if (ev / "summary.md").exists():
+        md += [(ev / "summary.md").read_text(), ""]
+    for s in TEST_SCENES:
+        md += [f"### {s}", "", f"![{s} rmse](evaluation/{s}/{s}_rmse.png)", ""]
+        over = sorted((ev / s).glob(f"{s}_proposed_*.png"))
+        if over:
+            md += [f"![{s} overlay]({over[-1].relative_to(out)})", ""]
+    md += ["## Timings per frame (ms)", "",
+           "Claim: inferring φ̂ removes the per-particle level-set pass and scales better.", "",
+           _table(t["per_frame"], [("particles", "particles"), ("grid_nodes", "grid nodes"),
+                                   ("sim_frame_ms", "simulation"),
+                                   ("zb_particles_ms", "ZB φ at particles"),
+                                   ("inference_ms", "model inference"),
+                                   ("zb_grid_ms", "ZB on grid"),
+                                   ("reconstruct_ms", "learned reconstruction"),
+                                   ("contour_ms", "marching squares")]),
+           "", "Model load (file to first prediction):", "",
+           _table([{"model": k, **v} for k, v in t["model_load"].items()],
+                  [("model", "model"), ("bytes", "bytes"), ("load_ms", "load ms")]), ""]
+    md += ["## Discussion", "", _discussion(by, prop, summaries, t), ""]
+    text = "\n".join(md)
+    (out / "index.md").write_text(text)
+    (out / "index.html").write_text(markdown_to_html(text))
+    return out / "index.md"
+
+
+def _discussion(by, prop, summaries, t) -> str:
+    lines = []
+    if prop:
+        worst = max(prop, key=lambda r: r["mean_dist_mean_d"])
+        lines.append(f"- Proposed model: mean isoline distance {np.mean([r['mean_dist_mean_d'] for r in prop]):.3f} d "
+                     f"over the five scenes (worst scene {worst['scene']}, {worst['mean_dist_mean_d']:.3f} d), "
+                     f"mean IoU {np.mean([r['iou_mean'] for r in prop]):.4f}.")
+        grow = [r for r in prop if r["rmse_second_half_d"] > 1.5 * r["rmse_first_half_d"]]
+        lines.append("- Error accumulation (proposed): " + (
+            "the RMSE of the second half of the frames exceeds 1.5x the first half in "
+            + ", ".join(r["scene"] for r in grow) if grow else
+            "none — the second-half RMSE stays within 1.5x of the first half in every scene")
+            + ".")
+    lstm = [r for r in by.values() if r["model"] == "lstm"]
+    if lstm:
+        g = np.mean([r["rmse_second_half_d"] / max(r["rmse_first_half_d"], 1e-12) for r in lstm])
+        lines.append(f"- LSTM: second-half / first-half RMSE ratio {g:.2f} on average "
+                     f"({'grows, as the paper reports' if g > 1.2 else 'does not grow here, unlike the paper'}).")
+    for other in ("linear", "one_layer", "deep"):
+        rs = [r for r in by.values() if r["model"] == other]
+        if rs and prop:
+            better = np.mean([r["mean_dist_mean_d"] for r in rs]) > np.mean(
+                [r["mean_dist_mean_d"] for r in prop])
+            lines.append(f"- {other}: mean isoline distance "
+                         f"{np.mean([r['mean_dist_mean_d'] for r in rs]):.3f} d — the proposed model is "
+                         f"{'better' if better else 'not better'} here.")
+    if "proposed" in summaries:
+        b = summaries["proposed"]["bytes"]
+        lines.append(f"- Model size: {b} bytes ({'under' if b < 30_000 else 'over'} the paper's 30 kB).")
+    pf = t.get("per_frame", [])
+    if pf:
+        r = pf[-1]
+        lines.append(f"- At {r['particles']} particles, ZB at particles costs {r['zb_particles_ms']:.2f} ms "
+                     f"and model inference {r['inference_ms']:.2f} ms; the learned reconstruction "
+                     f"({r['reconstruct_ms']:.2f} ms) costs about what ZB on the grid does "
+                     f"({r['zb_grid_ms']:.2f} ms) — as DESIGN §6 predicts, the saving is the "
+                     "per-particle pass, not the grid pass.")
+    return "\n".join(lines)
+
+
+def markdown_to_html(text: str) -> str:
+    """A small converter for the report's own Markdown (headings, tables, images, lists,
+    code blocks, paragraphs)."""
+    out, in_table, in_code = [], False, False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            out.append("</pre>" if in_code else "<pre>")
+            in_code = not in_code
+            continue
+        if in_code:
+            out.append(html.escape(line))
+            continue
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if all(re.fullmatch(r"-+", c) for c in cells):
+                continue
+            if not in_table:
+                out.append("<table>")
+                in_table = True
+                out.append("<tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in cells) + "</tr>")
+            else:
+                out.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
+            continue
+        if in_table:
+            out.append("</table>")
+            in_table = False
+        m = re.fullmatch(r"!\[(.*)\]\((.*)\)", line.strip())
+        if m:
+            out.append(f'<p><img alt="{html.escape(m[1])}" src="{html.escape(m[2])}" '
+                       'style="max-width:100%"></p>')
+        elif line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            out.append(f"<h{level}>{html.escape(line[level:].strip())}</h{level}>")
+        elif line.startswith("- "):
+            out.append(f"<li>{html.escape(line[2:])}</li>")
+        elif line.strip():
+            out.append(f"<p>{html.escape(line)}</p>")
+    if in_table:
+        out.append("</table>")
+    return ("<!doctype html><html><head><meta charset='utf-8'><title>isotrack report</title>"
+            "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:"
+            "collapse}td,th{border:1px solid #ccc;padding:2px 6px}</style></head><body>\n"
+            + "\n".join(out) + "\n</body></html>\n")

@@ -1,0 +1,91 @@
+"""Evaluation path and the one-command reproduction (issue: learned isoline tracking)."""
+
+from __future__ import annotations
+
+import h5py
+import isotrack
+import numpy as np
+import pytest
+from conftest import run_cli
+from isotrack.evaluate import Predictor, evaluate_scene, ground_truth_predictor
+from isotrack.metrics import iou, isoline_distance
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "falling_water.h5"
+    assert run_cli("simulate", "falling_water", "--frames", 5, "--out", out,
+                   "--quiet").returncode == 0
+    return out
+
+
+def minus_r(f):
+    n = int(f.attrs["frames_completed"])
+    return np.full(f["phi"][:n].shape, -float(f.attrs["radius"]))
+
+
+def noise(f):
+    n = int(f.attrs["frames_completed"])
+    rng = np.random.default_rng(0)
+    return f["phi"][:n] + rng.normal(0, 0.3 * float(f.attrs["d"]), f["phi"][:n].shape)
+
+
+def test_cheating_model_gives_zero_rmse_and_minus_r_gives_zero_isoline_distance(run, tmp_path):
+    preds = [ground_truth_predictor(), ground_truth_predictor("cheat_c", -0.25 * 0.02),
+             Predictor("minus_r", minus_r, 0.0),
+             Predictor("noise", noise, -0.25 * 0.02)]
+    s = evaluate_scene(run, preds, tmp_path, animate=False, progress=False)
+    assert s["cheat"]["rmse_mean_d"] == 0.0
+    assert s["minus_r"]["mean_dist_mean_d"] == 0.0 and s["minus_r"]["hausdorff_worst_d"] == 0.0
+    assert s["minus_r"]["iou_mean"] == 1.0 and s["minus_r"]["flicker"] == 0.0
+    # The metrics can fail: noise is clearly worse than the exact values.
+    assert s["noise"]["rmse_mean_d"] > 0.2
+    # Exact φ_i with the calibrated offset c = −0.25 d follows ZB closely (DESIGN §6).
+    assert s["cheat_c"]["mean_dist_mean_d"] < 0.1
+    assert s["noise"]["mean_dist_mean_d"] > 2 * s["cheat_c"]["mean_dist_mean_d"]
+    assert s["noise"]["iou_mean"] < s["minus_r"]["iou_mean"]
+    assert (tmp_path / "falling_water_metrics.csv").exists()
+    assert (tmp_path / "falling_water_rmse.png").exists()
+
+
+def test_isoline_distance_and_iou_on_known_shapes():
+    t = np.linspace(0, 2 * np.pi, 400)
+    a = [np.column_stack([np.cos(t), np.sin(t)])]
+    b = [np.column_stack([1.1 * np.cos(t), 1.1 * np.sin(t)])]
+    mean, haus = isoline_distance(a, b, d=0.1)
+    assert abs(mean - 1.0) < 0.01 and abs(haus - 1.0) < 0.01
+    assert isoline_distance(a, a, d=0.1) == (0.0, 0.0)
+    f = np.array([[-1.0, 1.0], [-1.0, 1.0]])
+    assert iou(f, f) == 1.0 and iou(f, -f) == 0.0
+
+
+def test_tiny_reproduce_produces_every_artifact(tmp_path):
+    r = run_cli("reproduce", "--tiny", "--out", tmp_path, "--quiet", "--device", "cpu")
+    assert r.returncode == 0, r.stderr
+    for rel in ("index.md", "index.html", "timings.json", "features/correlation.png",
+                "features/correlation.csv", "ablation/ablation.md", "ablation/ablation_curves.png",
+                "evaluation/summary.md", "evaluation/summary.csv"):
+        assert (tmp_path / rel).exists(), rel
+    for arch in ("linear", "one_layer", "proposed", "deep", "lstm"):
+        assert (tmp_path / "models" / f"{arch}.safetensors").exists()
+    for s in ("pool_mouse", "dam_break", "falling_water", "bunny", "double_dam_break"):
+        d = tmp_path / "evaluation" / s
+        assert (d / f"{s}_rmse.png").exists() and (d / f"{s}_proposed.gif").exists()
+        assert list(d.glob(f"{s}_proposed_*.png")), s
+    assert (tmp_path / "models" / "proposed.safetensors").stat().st_size < 30_000
+    # Scenes are never used for both training and testing.
+    with h5py.File(tmp_path / "data" / "train.h5") as f:
+        import json
+
+        assert set(json.loads(f.attrs["scenes"])).isdisjoint(isotrack.scenes.TEST_SCENES)
+    md = (tmp_path / "index.md").read_text()
+    assert "Discussion" in md and "| proposed |" in md
+    # A second run resumes: nothing is redone and the report is rewritten.
+    r2 = run_cli("reproduce", "--tiny", "--out", tmp_path, "--quiet", "--device", "cpu")
+    assert r2.returncode == 0, r2.stderr
+
+
+def test_evaluate_refuses_training_scenes(tmp_path):
+    (tmp_path / "m").mkdir()
+    r = run_cli("evaluate", "--models", tmp_path / "m", "--scenes", "train", "--out", tmp_path)
+    assert r.returncode != 0 and "no .safetensors" in r.stderr or "training" in r.stderr
