@@ -26,6 +26,7 @@ __all__ = [
     "builtin_names",
     "isolines",
     "load_model",
+    "track",
     "reconstruct_grid",
     "zhu_bridson_grid",
     "zhu_bridson_particles",
@@ -208,3 +209,6 @@ def load_model(path: str | Path) -> Model:
     if not p.is_file():
         raise FileNotFoundError(f"model file not found: {p}")
     return Model(_core.Model.from_bytes(p.read_bytes()), p)
+
+
+from .surface import track  # noqa: E402  (surface builds on the functions above)

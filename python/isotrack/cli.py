@@ -138,7 +138,7 @@ def cmd_features(args) -> int:
 
 def cmd_train(args) -> int:
     from . import modelfile
-    from .evaluate import ensure_run, fit_offset, model_predictor
+    from .evaluate import fit_offset, model_predictor
     from .train import train
 
     summary = train(args.model, args.data, args.out, epochs=args.epochs, lr=args.lr,
@@ -147,17 +147,19 @@ def cmd_train(args) -> int:
                     hidden_size=args.hidden_size, max_samples=args.max_samples,
                     progress=not args.quiet)
     if not args.no_offset:
+        import json
+
         import h5py
 
         with h5py.File(args.data, "r") as f:
-            import json as _json
-
-            scenes = _json.loads(f.attrs["scenes"])
-        run = ensure_run(scenes[0], args.data.parent / "runs", _scene_frames(scenes[0]),
-                         not args.quiet)
-        with h5py.File(run, "r") as f:
+            runs = [Path(p) for p in json.loads(f.attrs["source_files"])]
+        runs = [r for r in runs if r.is_file()]
+        if not runs:
+            raise CliError("cannot fit the offset c: the dataset's simulation files are gone "
+                           "(rebuild the dataset, or pass --no-offset)")
+        with h5py.File(runs[0], "r") as f:
             d = float(f.attrs["d"])
-        c = fit_offset([run], model_predictor(args.model, args.out).predict, d)
+        c = fit_offset(runs[:1], model_predictor(args.model, args.out).predict, d)
         modelfile.set_offset(args.out, c)
         print(f"offset c = {c / d:+.3f} d (fitted on training frames)")
     print(f"wrote {args.out} ({args.out.stat().st_size} bytes); "

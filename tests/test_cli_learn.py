@@ -1,0 +1,41 @@
+"""The learning commands end to end through the CLI, at a tiny scale."""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import run_cli
+
+import isotrack
+
+
+def test_dataset_features_train_export_from_the_command_line(tmp_path, tiny_scene):
+    data = tmp_path / "data" / "train.h5"
+    r = run_cli("dataset", "--scenes", tiny_scene, "--frames", 6, "--out", data, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "samples" in r.stdout
+    r = run_cli("features", data, "--out", tmp_path / "feat")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "feat" / "correlation.png").exists()
+    model = tmp_path / "models" / "proposed.safetensors"
+    r = run_cli("train", "--model", "proposed", "--data", data, "--out", model, "--epochs", 2,
+                "--device", "cpu", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "offset c" in r.stdout
+    m = isotrack.load_model(model)
+    assert m.layers == [5, 64, 32, 1] and model.stat().st_size < 30_000
+    sim = isotrack.Simulation.from_scene(tiny_scene)
+    phi_hat = m.predict(sim)
+    assert phi_hat.shape == (len(sim),) and np.isfinite(phi_hat).all()
+    assert len(isotrack.track(sim, m)) >= 1
+    r = run_cli("export", model, "--format", "onnx", "--out", tmp_path / "p.onnx")
+    assert r.returncode == 0, r.stderr and (tmp_path / "p.onnx").exists()
+    r = run_cli("export", model, "--format", "tflite")
+    assert r.returncode != 0 and "unknown export format" in r.stderr
+
+
+def test_train_rejects_bad_options(tmp_path):
+    r = run_cli("train", "--data", tmp_path / "none.h5", "--out", tmp_path / "m.safetensors",
+                "--epochs", 0)
+    assert r.returncode != 0 and "positive integer" in r.stderr
+    r = run_cli("train", "--data", tmp_path / "none.h5", "--out", tmp_path / "m.safetensors")
+    assert r.returncode != 0 and "Traceback" not in r.stderr
