@@ -334,7 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Commands registered by other modules (`register(subparsers)` functions).
-_EXTRA: list = []
+from .viewer.server import register as _register_view  # noqa: E402
+
+_EXTRA: list = [_register_view]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,117 @@
+"""Measure the viewer end to end: `python -m isotrack.viewer.measure`.
+
+For each resolution, starts the server on 127.0.0.1 (ephemeral port), opens the page in
+headless Chromium (Playwright, /usr/bin/chromium by default) and reads `window.isotrackStats`
+over a window of wall-clock time. Prints, per resolution: particles, the FPS the page
+sustains (frames drawn per second), frames received per second, bytes per frame on the wire,
+the server's mean milliseconds per stage, the page's ms per draw and the draw-only ceiling
+(1000 / ms per draw). Without --model, a 5-64-32-1 model with random weights stands in (its
+predictions are meaningless; its inference and reconstruction cost are a trained model's).
+Needs the `dev` extra (playwright).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .server import BackgroundServer, create_app
+
+CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+STAGES = ["simulation", "inference", "reconstruction", "contouring", "ground truth", "encode"]
+
+
+def random_model(path: Path, seed: int = 0) -> Path:
+    """A `proposed` (5-64-32-1) model file with random weights, for timing only."""
+    from isotrack.modelfile import save_model
+
+    rng = np.random.default_rng(seed)
+    sizes = [5, 64, 32, 1]
+    tensors = {}
+    for k in range(3):
+        tensors[f"layers.{k}.weight"] = rng.normal(0, 1 / math.sqrt(sizes[k]),
+                                                   (sizes[k + 1], sizes[k]))
+        tensors[f"layers.{k}.bias"] = np.zeros(sizes[k + 1])
+    return save_model(
+        path, "proposed", tensors, layers=sizes, activation="leaky_relu", negative_slope=0.01,
+        features=["x", "y", "p", "rho", "N"], feature_mean=[1.0, 0.3, 0.0, 1000.0, 15.0],
+        feature_std=[0.5, 0.2, 50.0, 30.0, 5.0], target_mean=-0.009, target_std=0.002,
+        offset_c=0.0, training={"note": "random weights, for timing"},
+    )
+
+
+def measure_one(browser, scene: str, spacing: float | None, model: Path, seconds: float,
+                warmup: float) -> dict:
+    app = create_app(scene, model=model, spacing=spacing)
+    with BackgroundServer(app) as srv:
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        try:
+            page.goto(srv.url)
+            page.wait_for_selector("body[data-ready]", timeout=120_000)
+            time.sleep(warmup)
+            get = "() => JSON.parse(JSON.stringify(window.isotrackStats))"
+            s0, t0 = page.evaluate(get), time.monotonic()
+            ms = []
+            while time.monotonic() - t0 < seconds:
+                time.sleep(0.25)
+                s = page.evaluate(get)
+                if s["ms"]:
+                    ms.append([s["ms"][k] for k in STAGES])
+            s1, t1 = page.evaluate(get), time.monotonic()
+            draw_ms = page.evaluate("() => window.isotrackBenchDraw(20)")
+        finally:
+            page.close()
+    frames = s1["framesReceived"] - s0["framesReceived"]
+    return {
+        "scene": scene, "n": s1["n"], "fps": (s1["framesDrawn"] - s0["framesDrawn"]) / (t1 - t0),
+        "receive_fps": frames / (t1 - t0),
+        "bytes_per_frame": (s1["bytesReceived"] - s0["bytesReceived"]) / max(frames, 1),
+        "ms": dict(zip(STAGES, np.mean(ms, axis=0) if ms else [math.nan] * 6, strict=True)),
+        "draw_ms": draw_ms,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m isotrack.viewer.measure", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default="pool_mouse")
+    ap.add_argument("--spacings", default=f"default,{0.02 / math.sqrt(7):.6f}",
+                    help="comma-separated particle spacings in metres ('default': the scene's)")
+    ap.add_argument("--model", type=Path, default=None,
+                    help="model file (default: random 5-64-32-1)")
+    ap.add_argument("--seconds", type=float, default=8.0, help="measuring window per resolution")
+    ap.add_argument("--warmup", type=float, default=2.0, help="seconds before measuring")
+    ap.add_argument("--chromium", default="/usr/bin/chromium")
+    args = ap.parse_args(argv)
+
+    from playwright.sync_api import sync_playwright
+
+    spacings = [None if s.strip() == "default" else float(s) for s in args.spacings.split(",")]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
+        model = args.model or random_model(Path(tmp) / "random_proposed.safetensors")
+        browser = p.chromium.launch(executable_path=args.chromium, args=CHROMIUM_ARGS)
+        try:
+            for sp in spacings:
+                rows.append(measure_one(browser, args.scene, sp, model, args.seconds,
+                                        args.warmup))
+                r = rows[-1]
+                print(f"{r['scene']} N={r['n']}: page {r['fps']:.2f} FPS "
+                      f"(received {r['receive_fps']:.2f}/s), {r['bytes_per_frame'] / 1024:.1f} kB"
+                      f"/frame, draw {r['draw_ms']:.2f} ms (ceiling {1000 / r['draw_ms']:.0f} FPS)"
+                      "; server ms: "
+                      + ", ".join(f"{k} {v:.2f}" for k, v in r["ms"].items()), flush=True)
+        finally:
+            browser.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
