@@ -1,0 +1,196 @@
+"""The C API (crates/isotrack-capi, issue 9): build it, compile the C examples against it and
+check them against the Python package on a real simulation frame."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import isotrack
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CRATE = ROOT / "crates" / "isotrack-capi"
+HEADER = CRATE / "include" / "isotrack.h"
+EXAMPLES = ROOT / "examples" / "c"
+SYSLIBS = ["-lm", "-lpthread", "-ldl"]
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("cargo") is None or shutil.which("gcc") is None, reason="needs cargo and gcc"
+)
+
+
+def _make_frame_module():
+    spec = importlib.util.spec_from_file_location("make_frame", EXAMPLES / "make_frame.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+make_frame = _make_frame_module()
+
+
+def _run(cmd, timeout=120, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, **kw)
+
+
+@pytest.fixture(scope="module")
+def libdir() -> Path:
+    r = _run(["cargo", "build", "--release", "-q", "-p", "isotrack-capi"], timeout=900, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    meta = _run(["cargo", "metadata", "--format-version", "1", "--no-deps"], cwd=ROOT)
+    assert meta.returncode == 0, meta.stderr
+    d = Path(json.loads(meta.stdout)["target_directory"]) / "release"
+    assert (d / "libisotrack_capi.a").is_file() and (d / "libisotrack_capi.so").is_file()
+    return d
+
+
+def _compile(src: str, out: Path, libdir: Path, static: bool) -> Path:
+    link = (
+        [f"-L{libdir}", "-l:libisotrack_capi.a"]
+        if static
+        else [f"-L{libdir}", "-lisotrack_capi", f"-Wl,-rpath,{libdir}"]
+    )
+    cmd = [
+        "gcc", "-O2", "-std=c11", "-Wall", "-Wextra", "-Werror", f"-I{HEADER.parent}",
+        str(EXAMPLES / src), *link, *SYSLIBS, "-o", str(out),
+    ]
+    r = _run(cmd)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def programs(libdir, tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("capi_bin")
+    return {
+        # The example links the static library, the others the shared one.
+        "example": _compile("isotrack_example.c", d / "isotrack_example", libdir, static=True),
+        "bad_args": _compile("bad_args.c", d / "bad_args", libdir, static=False),
+        "bench": _compile("bench.c", d / "bench", libdir, static=False),
+    }
+
+
+@pytest.fixture(scope="module")
+def frame(tmp_path_factory):
+    d = tmp_path_factory.mktemp("capi_data")
+    fr = make_frame.frame_from_scene("dam_break", frames=12)
+    frame_path = make_frame.write_frame(d / "frame.bin", fr)
+    model_path = make_frame.write_random_model(d / "model.safetensors", fr["features"], d=fr["d"])
+    return fr, frame_path, model_path
+
+
+def _parse(text: str):
+    lines = text.splitlines()
+    assert lines[0] == f"version {isotrack.__version__}"
+    at = 1
+    _, k, offset = lines[at].split()
+    at += 1
+    head, n = lines[at].split()
+    assert head == "predictions"
+    n = int(n)
+    pred = np.array([float(v) for v in lines[at + 1 : at + 1 + n]], dtype=np.float64)
+    at += 1 + n
+    head, n_lines, n_points = lines[at].split()
+    assert head == "isolines"
+    at += 1
+    polylines = []
+    for li in range(int(n_lines)):
+        tag, idx, count = lines[at].split()
+        assert (tag, int(idx)) == ("line", li)
+        count = int(count)
+        pts = [[float(v) for v in ln.split()] for ln in lines[at + 1 : at + 1 + count]]
+        polylines.append(np.array(pts, dtype=np.float64).reshape(-1, 2))
+        at += 1 + count
+    assert lines[at] == "end" and at == len(lines) - 1
+    assert sum(len(p) for p in polylines) == int(n_points)
+    return int(k), float(offset), pred, polylines
+
+
+def test_example_matches_python(programs, frame):
+    fr, frame_path, model_path = frame
+    r = _run([str(programs["example"]), str(model_path), str(frame_path)])
+    assert r.returncode == 0, r.stderr
+    k, offset, pred, lines = _parse(r.stdout)
+
+    model = isotrack.load_model(model_path)
+    assert k == len(model.features) == 5
+    assert offset == model.offset_c
+    phi = model.predict(fr["features"])
+    assert pred.shape == phi.shape
+    np.testing.assert_allclose(pred, phi, rtol=0, atol=1e-6)
+    # %.9g round-trips float32: the C and Python predictions are the same floats.
+    assert np.array_equal(pred.astype(np.float32), phi)
+
+    field = isotrack.reconstruct_grid(
+        fr["positions"], phi, fr["radius"], fr["R"], fr["origin"], fr["dx"], fr["shape"],
+        offset=model.offset_c,
+    )
+    ref = isotrack.isolines(field, fr["origin"], fr["dx"])
+    assert len(ref) > 0
+    assert len(lines) == len(ref)
+    for got, want in zip(lines, ref, strict=True):
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+
+
+def test_bad_arguments_return_documented_codes(programs, frame):
+    _, _, model_path = frame
+    r = _run([str(programs["bad_args"]), str(model_path)])
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "FAIL" not in r.stdout
+    assert r.stdout.rstrip().endswith("all checks passed")
+    assert r.stdout.count("\nok ") >= 50
+
+
+def test_bench_runs(programs, frame):
+    _, frame_path, model_path = frame
+    r = _run([str(programs["bench"]), str(model_path), "2", str(frame_path)])
+    assert r.returncode == 0, r.stderr
+    assert re.search(r"^load n_bytes=\d+ load_buffer_us=[\d.]+$", r.stdout, re.M)
+    assert re.search(r"^frame n=\d+ .*learned_total_us=[\d.]+ zb_grid_us=[\d.]+$", r.stdout, re.M)
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
+def test_valgrind_clean(programs, frame):
+    _, frame_path, model_path = frame
+    vg = [
+        "valgrind", "--leak-check=full", "--errors-for-leak-kinds=definite,indirect,possible",
+        "--error-exitcode=3", f"--suppressions={EXAMPLES / 'valgrind.supp'}",
+    ]
+    for cmd in (
+        [str(programs["example"]), str(model_path), str(frame_path)],
+        [str(programs["bad_args"]), str(model_path)],
+    ):
+        r = _run(vg + cmd, timeout=300)
+        assert r.returncode == 0, r.stderr[-4000:]
+        assert "ERROR SUMMARY: 0 errors" in r.stderr
+        assert "definitely lost: 0 bytes" in r.stderr or "no leaks are possible" in r.stderr
+
+
+def test_header_is_generated_and_complete(libdir):
+    text = HEADER.read_text()
+    assert "generated by cbindgen" in text
+    pattern = r'#\[no_mangle\]\s*(?:#\[[^\]]*\]\s*)*pub (?:unsafe )?extern "C" fn (\w+)'
+    exported = re.findall(pattern, (CRATE / "src" / "lib.rs").read_text())
+    assert len(exported) >= 13
+    for name in exported:
+        assert re.search(rf"\b{name}\(", text), name
+    for code in ("ISOTRACK_OK = 0", "ISOTRACK_ERR_NULL_POINTER", "ISOTRACK_ERR_INVALID_ARGUMENT",
+                 "ISOTRACK_ERR_MODEL", "ISOTRACK_ERR_BUFFER_TOO_SMALL", "ISOTRACK_ERR_IO",
+                 "ISOTRACK_ERR_PANIC"):
+        assert code in text
+    assert f"#define ISOTRACK_MAX_GRID_NODES {isotrack.MAX_GRID_NODES}" in text
+    # The header is valid C99 (pedantic) and C++.
+    for compiler, std in (("gcc", "-std=c99"), ("g++", "-std=c++17")):
+        if shutil.which(compiler) is None:
+            continue
+        lang = "c" if compiler == "gcc" else "c++"
+        r = _run([compiler, "-fsyntax-only", std, "-Wall", "-Wextra", "-pedantic", "-Werror",
+                  "-x", lang, str(HEADER)])
+        assert r.returncode == 0, r.stderr
