@@ -27,7 +27,7 @@ pub struct Mlp {
 
 impl Mlp {
     pub fn new(layers: &[usize], wb: Vec<(Vec<f32>, Vec<f32>)>, activation: Activation) -> Result<Self> {
-        if layers.len() < 2 || wb.len() != layers.len() - 1 || layers.iter().any(|&n| n == 0) {
+        if layers.len() < 2 || wb.len() != layers.len() - 1 || layers.contains(&0) {
             return Err(Error::Model(format!("inconsistent layer sizes {layers:?}")));
         }
         for (k, (w, b)) in wb.iter().enumerate() {

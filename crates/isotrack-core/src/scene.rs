@@ -37,6 +37,9 @@ use crate::geometry::Polygon;
 use rand::{Rng, SeedableRng};
 use serde::Deserialize;
 
+/// Positions or velocities of a set of particles (m or m/s).
+pub type Points = Vec<[f64; 2]>;
+
 /// Most particles a scene may create (a memory guard against a typo in `spacing`).
 pub const MAX_PARTICLES: usize = 20_000_000;
 
@@ -354,7 +357,7 @@ impl Scene {
 
     /// Initial fluid particles: a lattice of spacing d (cell centres), inside the fluid shapes,
     /// at least d/2 from the walls and outside every obstacle, optionally jittered (seeded).
-    pub fn initial_particles(&self, seed: u64) -> Result<(Vec<[f64; 2]>, Vec<[f64; 2]>)> {
+    pub fn initial_particles(&self, seed: u64) -> Result<(Points, Points)> {
         let p = &self.params;
         let d = p.d;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
