@@ -48,7 +48,7 @@ PRESETS = {
     # The full study: the paper's 3900-frame training scene; about two hours on 2 cores.
     "full": Preset(3900, 600, 200, 100, 1000, 20, 1_500_000, 200_000, (1500, 10_000, 100_000)),
     # Same pipeline at reduced scale: under 15 minutes.
-    "quick": Preset(400, 150, 25, 10, 64, 3, 200_000, 30_000, (1500, 10_000)),
+    "quick": Preset(400, 150, 20, 10, 64, 3, 200_000, 30_000, (1500, 10_000)),
     # For the test suite: seconds.
     "tiny": Preset(16, 6, 2, 1, 8, 1, 5_000, 2_000, (1500,), lr=1e-3),
 }
