@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 CARGO ?= cargo
 
-.PHONY: help setup build demo test test-rust test-py bench lint fuzz clean
+.PHONY: help setup build demo test test-rust test-py bench lint fuzz soak clean
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
@@ -37,6 +37,16 @@ test-py:
 
 bench: setup ## criterion benchmarks and `isotrack bench`
 	$(CARGO) bench -p isotrack-core --bench core
+
+fuzz: ## long fuzz runs: proptest 100k cases per target, then libFuzzer 60 s per target if cargo-fuzz is there
+	PROPTEST_CASES=100000 $(CARGO) test --release -q -p isotrack-core --test proptests -- --nocapture --test-threads 1
+	if command -v cargo-fuzz >/dev/null && rustup toolchain list | grep -q nightly; then \
+	  cargo +nightly fuzz run --fuzz-dir fuzz -O scene_parse fuzz/corpus/scene_parse -- -max_total_time=60 && \
+	  cargo +nightly fuzz run --fuzz-dir fuzz -O model_load fuzz/corpus/model_load -- -max_total_time=60; \
+	else echo "cargo-fuzz or a nightly toolchain is missing: libFuzzer runs skipped"; fi
+
+soak: setup ## every scene at 10x particles for 20 000 steps with a mouse drag (slow)
+	$(PY) scripts/soak.py
 
 lint: setup ## rustfmt, clippy, ruff
 	$(CARGO) fmt --all --check

@@ -101,8 +101,9 @@ def isolines(field, origin, dx, level=0.0) -> list[np.ndarray]:
         raise TypeError(f"field must be float32 or float64, got dtype {f.dtype}")
     if f.ndim != 2:
         raise ValueError(f"field must be 2-D (ny, nx), got shape {f.shape}")
-    if np.isnan(f).any():
-        raise ValueError("field contains NaN")
+    if not np.isfinite(f).all():
+        raise ValueError("field contains NaN" if np.isnan(f).any()
+                         else "field must be finite (it contains inf)")
     o, d, _ = grid_args(origin, dx, f.shape if f.size else (1, 1))
     lv = float(level)
     if not np.isfinite(lv):
@@ -196,7 +197,8 @@ class Model:
                     f"features must have shape (N, {len(self.features)}) with columns "
                     f"{', '.join(self.features)}; got {X.shape}"
                 )
-            X = np.ascontiguousarray(X, dtype=np.float32)
+            with np.errstate(over="ignore"):  # beyond float32 becomes inf: rejected in Rust
+                X = np.ascontiguousarray(X, dtype=np.float32)
         return self._core.predict(X)
 
     def __repr__(self) -> str:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._core import MAX_GRID_NODES
+
 FLOAT_DTYPES = (np.float32, np.float64)
 
 
@@ -57,4 +59,8 @@ def grid_args(origin, dx, shape) -> tuple[tuple[float, float], float, tuple[int,
         raise ValueError(f"shape must be (ny, nx), got {shape!r}") from None
     if ny <= 0 or nx <= 0:
         raise ValueError(f"shape must be positive (ny, nx), got {shape!r}")
+    if ny * nx > MAX_GRID_NODES:
+        raise ValueError(
+            f"grid of {ny} x {nx} nodes exceeds the memory guard of {MAX_GRID_NODES} nodes"
+        )
     return (float(o[0]), float(o[1])), d, (ny, nx)

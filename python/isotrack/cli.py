@@ -4,12 +4,24 @@ errors print one line `isotrack: error: ...` and exit non-zero, without a traceb
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
 
 class CliError(Exception):
     """A user-facing error with a one-line message."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's error format: one line `isotrack: error: ...`, exit 2 (the
+    usage text stays available through --help)."""
+
+    def error(self, message: str):
+        sub = self.prog.removeprefix("isotrack").strip()
+        where = f"{sub}: " if sub else ""
+        hint = f" (see isotrack {sub + ' ' if sub else ''}--help)"
+        self.exit(2, f"isotrack: error: {where}{message}{hint}\n")
 
 
 def _positive_int(s: str) -> int:
@@ -212,7 +224,7 @@ def cmd_reproduce(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="isotrack",
         description="Real-time isoline tracking for particle-based fluids (SPH + learned level set).",
     )
@@ -339,9 +351,15 @@ from .viewer.server import register as _register_view  # noqa: E402
 _EXTRA: list = [_register_view]
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    # SIGTERM unwinds like Ctrl-C, so temporary files are removed on the way out.
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

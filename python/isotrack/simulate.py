@@ -78,7 +78,12 @@ def simulate_to_h5(
     p = sim.params
     start = 0
     if resume and out.exists():
-        f = h5py.File(out, "r+")
+        try:
+            f = h5py.File(out, "r+")
+        except OSError as e:
+            raise ValueError(
+                f"cannot resume {out}: not a readable HDF5 file ({e}); delete it or pass --force"
+            ) from None
         try:
             _check_resumable(f, sim, F, seed)
         except Exception:
@@ -102,6 +107,7 @@ def simulate_to_h5(
                 if k > 0:
                     sim.step_frame()
                 _write_frame(f, k, sim, p)
+                f.flush()  # the frame's data reaches the file before the count that covers it
                 f.attrs["frames_completed"] = k + 1
                 f.flush()
                 bar.advance(1)
@@ -113,17 +119,26 @@ def simulate_to_h5(
     return out
 
 
+def _early() -> h5py.h5p.PropDCID:
+    """Allocate every chunk when the dataset is created: writing a frame then changes no
+    HDF5 metadata (chunk index, end of file), so a SIGKILL between or during writes cannot
+    leave an index that points past the end of the file (seen ~1 in 80 kills before)."""
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
+    return dcpl
+
+
 def _create_layout(f: h5py.File, sim: Simulation, F: int, seed: int) -> None:
     n = len(sim)
     p = sim.params
     ch = (1, n)
-    f.create_dataset("positions", (F, n, 2), dtype="f4", chunks=(1, n, 2))
-    f.create_dataset("velocities", (F, n, 2), dtype="f4", chunks=(1, n, 2))
+    f.create_dataset("positions", (F, n, 2), dtype="f4", chunks=(1, n, 2), dcpl=_early())
+    f.create_dataset("velocities", (F, n, 2), dtype="f4", chunks=(1, n, 2), dcpl=_early())
     for name in ("density", "pressure", "phi"):
-        f.create_dataset(name, (F, n), dtype="f4", chunks=ch)
-    f.create_dataset("neighbors", (F, n), dtype="i4", chunks=ch)
-    f.create_dataset("active", (F, n), dtype="u1", chunks=ch)
-    f.create_dataset("time", (F,), dtype="f8")
+        f.create_dataset(name, (F, n), dtype="f4", chunks=ch, dcpl=_early())
+    f.create_dataset("neighbors", (F, n), dtype="i4", chunks=ch, dcpl=_early())
+    f.create_dataset("active", (F, n), dtype="u1", chunks=ch, dcpl=_early())
+    f.create_dataset("time", (F,), dtype="f8", dcpl=_early())
     f.create_dataset("boundary", data=sim.boundary_positions)
     a = f.attrs
     a["scene"] = sim.scene_name

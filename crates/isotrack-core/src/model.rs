@@ -74,9 +74,12 @@ impl Model {
             other => return Err(merr(format!("unknown activation `{other}`"))),
         };
         let features: Vec<String> = json(&meta, "features")?;
-        for f in &features {
+        for (i, f) in features.iter().enumerate() {
             if !FEATURE_NAMES.contains(&f.as_str()) {
                 return Err(merr(format!("unknown feature `{f}` (known: x, y, p, rho, N)")));
+            }
+            if features[..i].contains(f) {
+                return Err(merr(format!("duplicate feature `{f}` in {features:?}")));
             }
         }
         let feature_mean: Vec<f32> = json(&meta, "feature_mean")?;

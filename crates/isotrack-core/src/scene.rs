@@ -37,6 +37,9 @@ use crate::geometry::Polygon;
 use rand::{Rng, SeedableRng};
 use serde::Deserialize;
 
+/// Most lattice cells (domain plus shape bounding boxes, in units of d²) a scene may need.
+pub const MAX_LATTICE_CELLS: usize = 200_000_000;
+
 /// Positions or velocities of a set of particles (m or m/s).
 pub type Points = Vec<[f64; 2]>;
 
@@ -349,6 +352,25 @@ impl Scene {
         if estimate > MAX_PARTICLES as f64 {
             return Err(scene_err(format!(
                 "spacing {d} m would create about {estimate:.0} particles, more than the limit of {MAX_PARTICLES}"
+            )));
+        }
+        // Bound the lattice work of `Simulation::new` before anything is allocated: the wall
+        // band loops over the domain's cells, the fluid and obstacle fills over their bounding
+        // boxes, so a thin polygon or a huge box at a small spacing would otherwise hang.
+        let cells = |lo: [f64; 2], hi: [f64; 2]| ((hi[0] - lo[0]) / d + 3.0) * ((hi[1] - lo[1]) / d + 3.0);
+        let work: f64 = cells(dom.min, dom.max)
+            + fluids
+                .iter()
+                .map(|(p, _)| p)
+                .chain(obstacles.iter())
+                .map(|p| {
+                    let (lo, hi) = p.bounds();
+                    cells(lo, hi)
+                })
+                .sum::<f64>();
+        if !(work <= MAX_LATTICE_CELLS as f64) {
+            return Err(scene_err(format!(
+                "spacing {d} m needs about {work:.1e} lattice cells for the domain and shapes, more than the limit of {MAX_LATTICE_CELLS}"
             )));
         }
         let drags = file.drag.clone();
