@@ -346,9 +346,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Commands registered by other modules (`register(subparsers)` functions).
+from .bench import register as _register_bench  # noqa: E402
 from .viewer.server import register as _register_view  # noqa: E402
 
-_EXTRA: list = [_register_view]
+_EXTRA: list = [_register_view, _register_bench]
 
 
 def _terminate(signum, frame):

@@ -83,10 +83,7 @@ fn guard(f: impl FnOnce() -> Res) -> IsotrackStatus {
             code
         }
         Err(payload) => {
-            set_error(&format!(
-                "internal error (panic): {}",
-                panic_message(payload.as_ref())
-            ));
+            set_error(&format!("internal error (panic): {}", panic_message(payload.as_ref())));
             S::IsotrackErrPanic
         }
     }
@@ -97,20 +94,14 @@ fn guard_value<T>(default: T, f: impl FnOnce() -> T) -> T {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(v) => v,
         Err(payload) => {
-            set_error(&format!(
-                "internal error (panic): {}",
-                panic_message(payload.as_ref())
-            ));
+            set_error(&format!("internal error (panic): {}", panic_message(payload.as_ref())));
             default
         }
     }
 }
 
 fn null(name: &str) -> Fail {
-    Fail(
-        S::IsotrackErrNullPointer,
-        format!("{name} must not be NULL"),
-    )
+    Fail(S::IsotrackErrNullPointer, format!("{name} must not be NULL"))
 }
 
 fn invalid(msg: impl Into<String>) -> Fail {
@@ -207,9 +198,7 @@ fn grid(origin_x: f64, origin_y: f64, dx: f64, ny: usize, nx: usize) -> Res<Grid
 /// As for [`slice`], with `2 * n` doubles.
 unsafe fn positions<'a>(ptr: *const f64, n: usize) -> Res<&'a [[f64; 2]]> {
     if n.checked_mul(2).is_none() {
-        return Err(invalid(format!(
-            "positions_xy: n = {n} particles overflows n * 2"
-        )));
+        return Err(invalid(format!("positions_xy: n = {n} particles overflows n * 2")));
     }
     check_ptr(ptr, n.wrapping_mul(2), "positions_xy")?;
     slice(ptr as *const [f64; 2], n, "positions_xy")
@@ -227,9 +216,7 @@ pub extern "C" fn isotrack_version() -> *const c_char {
 /// on the same thread; copy it to keep it.
 #[no_mangle]
 pub extern "C" fn isotrack_last_error_message() -> *const c_char {
-    guard_value(std::ptr::null(), || {
-        LAST_ERROR.with(|e| e.borrow().as_ptr())
-    })
+    guard_value(std::ptr::null(), || LAST_ERROR.with(|e| e.borrow().as_ptr()))
 }
 
 /// The name of a status code ("ISOTRACK_OK", ...), or "ISOTRACK_UNKNOWN_STATUS".
@@ -254,10 +241,7 @@ fn wrap_model(model: Model, out: *mut *mut IsotrackModel) {
         .iter()
         .map(|f| CString::new(f.as_str()).unwrap_or_default())
         .collect();
-    let boxed = Box::new(IsotrackModel {
-        model,
-        feature_names,
-    });
+    let boxed = Box::new(IsotrackModel { model, feature_names });
     // SAFETY: `out` was checked non-null by the caller of this helper.
     unsafe { *out = Box::into_raw(boxed) };
 }
@@ -270,10 +254,7 @@ fn wrap_model(model: Model, out: *mut *mut IsotrackModel) {
 /// # Safety
 /// `path` must be a NUL-terminated string; `out` must be writable.
 #[no_mangle]
-pub unsafe extern "C" fn isotrack_model_load_file(
-    path: *const c_char,
-    out: *mut *mut IsotrackModel,
-) -> IsotrackStatus {
+pub unsafe extern "C" fn isotrack_model_load_file(path: *const c_char, out: *mut *mut IsotrackModel) -> IsotrackStatus {
     guard(|| {
         if out.is_null() {
             return Err(null("out"));
@@ -284,17 +265,11 @@ pub unsafe extern "C" fn isotrack_model_load_file(
         }
         let bytes = CStr::from_ptr(path).to_bytes();
         #[cfg(unix)]
-        let p = std::path::PathBuf::from(
-            <std::ffi::OsStr as std::os::unix::ffi::OsStrExt>::from_bytes(bytes),
-        );
+        let p = std::path::PathBuf::from(<std::ffi::OsStr as std::os::unix::ffi::OsStrExt>::from_bytes(bytes));
         #[cfg(not(unix))]
         let p = std::path::PathBuf::from(String::from_utf8_lossy(bytes).into_owned());
-        let data = std::fs::read(&p).map_err(|e| {
-            Fail(
-                S::IsotrackErrIo,
-                format!("cannot read model file {}: {e}", p.display()),
-            )
-        })?;
+        let data = std::fs::read(&p)
+            .map_err(|e| Fail(S::IsotrackErrIo, format!("cannot read model file {}: {e}", p.display())))?;
         let model = Model::from_bytes(&data).map_err(core_err)?;
         wrap_model(model, out);
         Ok(())
@@ -357,10 +332,7 @@ pub unsafe extern "C" fn isotrack_model_n_features(model: *const IsotrackModel) 
 /// # Safety
 /// `model` must be NULL or a live model.
 #[no_mangle]
-pub unsafe extern "C" fn isotrack_model_feature_name(
-    model: *const IsotrackModel,
-    index: usize,
-) -> *const c_char {
+pub unsafe extern "C" fn isotrack_model_feature_name(model: *const IsotrackModel, index: usize) -> *const c_char {
     guard_value(std::ptr::null(), || {
         model
             .as_ref()
@@ -376,9 +348,7 @@ pub unsafe extern "C" fn isotrack_model_feature_name(
 /// `model` must be NULL or a live model.
 #[no_mangle]
 pub unsafe extern "C" fn isotrack_model_offset(model: *const IsotrackModel) -> f64 {
-    guard_value(f64::NAN, || {
-        model.as_ref().map_or(f64::NAN, |m| m.model.offset_c)
-    })
+    guard_value(f64::NAN, || model.as_ref().map_or(f64::NAN, |m| m.model.offset_c))
 }
 
 /// Predicts the level-set value phi_i (metres, without the offset) of `n_rows` particles.
@@ -443,8 +413,7 @@ pub unsafe extern "C" fn isotrack_zhu_bridson_grid(
         let g = grid(origin_x, origin_y, dx, ny, nx)?;
         let out = slice_mut(out_field, ny * nx, "out_field")?;
         check_disjoint(out, "out_field", pos, "positions_xy")?;
-        let field =
-            levelset::zhu_bridson_grid(pos, Radius::Uniform(radius), R, g).map_err(core_err)?;
+        let field = levelset::zhu_bridson_grid(pos, Radius::Uniform(radius), R, g).map_err(core_err)?;
         out.copy_from_slice(&field);
         Ok(())
     })
@@ -481,8 +450,7 @@ pub unsafe extern "C" fn isotrack_reconstruct_grid(
         let out = slice_mut(out_field, ny * nx, "out_field")?;
         check_disjoint(out, "out_field", pos, "positions_xy")?;
         check_disjoint(out, "out_field", phi, "phi")?;
-        let field = levelset::reconstruct_grid(pos, phi, R, g, offset, Method::Centroid)
-            .map_err(core_err)?;
+        let field = levelset::reconstruct_grid(pos, phi, R, g, offset, Method::Centroid).map_err(core_err)?;
         out.copy_from_slice(&field);
         Ok(())
     })
@@ -549,9 +517,7 @@ pub unsafe extern "C" fn isotrack_isolines(
         *n_points = total;
         *n_lines = lines.len();
         if total > u32::MAX as usize {
-            return Err(invalid(format!(
-                "{total} isoline points do not fit 32-bit offsets"
-            )));
+            return Err(invalid(format!("{total} isoline points do not fit 32-bit offsets")));
         }
         if out_xy.is_null() && out_offsets.is_null() {
             return Ok(()); // size query
@@ -685,20 +651,7 @@ mod tests {
     fn bad_grids_are_invalid() {
         let mut out = [0.0f64; 4];
         let pos = [0.0f64, 0.0];
-        let s = unsafe {
-            isotrack_zhu_bridson_grid(
-                pos.as_ptr(),
-                1,
-                0.5,
-                2.0,
-                0.0,
-                0.0,
-                1.0,
-                0,
-                2,
-                out.as_mut_ptr(),
-            )
-        };
+        let s = unsafe { isotrack_zhu_bridson_grid(pos.as_ptr(), 1, 0.5, 2.0, 0.0, 0.0, 1.0, 0, 2, out.as_mut_ptr()) };
         assert_eq!(s, S::IsotrackErrInvalidArgument);
         let s = unsafe {
             isotrack_zhu_bridson_grid(
@@ -730,20 +683,7 @@ mod tests {
             )
         };
         assert_eq!(s, S::IsotrackErrInvalidArgument);
-        let s = unsafe {
-            isotrack_zhu_bridson_grid(
-                pos.as_ptr(),
-                1,
-                0.5,
-                2.0,
-                0.0,
-                0.0,
-                1.0,
-                2,
-                2,
-                out.as_mut_ptr(),
-            )
-        };
+        let s = unsafe { isotrack_zhu_bridson_grid(pos.as_ptr(), 1, 0.5, 2.0, 0.0, 0.0, 1.0, 2, 2, out.as_mut_ptr()) };
         assert_eq!(s, S::IsotrackOk);
     }
 
@@ -754,8 +694,7 @@ mod tests {
         let s = unsafe { isotrack_model_load_buffer(junk.as_ptr(), junk.len(), &mut m) };
         assert_eq!(s, S::IsotrackErrModel);
         assert!(m.is_null());
-        let s =
-            unsafe { isotrack_model_load_file(c"/nonexistent/model.safetensors".as_ptr(), &mut m) };
+        let s = unsafe { isotrack_model_load_file(c"/nonexistent/model.safetensors".as_ptr(), &mut m) };
         assert_eq!(s, S::IsotrackErrIo);
     }
 }

@@ -61,7 +61,10 @@ fn polygon_samples(poly: &Polygon, p: &Params, depth: f64, out: &mut Vec<[f64; 2
     let j1 = ((hi[1] - p.domain_min[1]) / d).ceil() as i64 + 1;
     for j in j0..=j1 {
         for i in i0..=i1 {
-            let q = [p.domain_min[0] + (i as f64 + 0.5) * d, p.domain_min[1] + (j as f64 + 0.5) * d];
+            let q = [
+                p.domain_min[0] + (i as f64 + 0.5) * d,
+                p.domain_min[1] + (j as f64 + 0.5) * d,
+            ];
             if poly.contains(q) && poly.closest_boundary_point(q).1 <= depth {
                 out.push(q);
             }
@@ -89,7 +92,10 @@ impl Boundary {
         let keys: Vec<u32> = pts.iter().map(|q| grid.cell_of(q[0], q[1]) as u32).collect();
         let mut order = Vec::new();
         grid.sort(&keys, &mut order);
-        let x: Vec<[f32; 2]> = order.iter().map(|&i| [pts[i as usize][0] as f32, pts[i as usize][1] as f32]).collect();
+        let x: Vec<[f32; 2]> = order
+            .iter()
+            .map(|&i| [pts[i as usize][0] as f32, pts[i as usize][1] as f32])
+            .collect();
         // Wall cells are `sx × sy` (the box is split evenly), obstacle cells `d × d`.
         let (sx, sy) = wall_cell(p);
         let psi = order

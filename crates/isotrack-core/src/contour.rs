@@ -113,7 +113,11 @@ pub fn isolines(field: &[f64], grid: GridSpec, level: f64) -> Result<Vec<Polylin
         return Err(invalid("level must be finite"));
     }
     if let Some(k) = field.iter().position(|v| v.is_nan()) {
-        return Err(invalid(format!("field contains NaN at node ({}, {})", k / grid.nx, k % grid.nx)));
+        return Err(invalid(format!(
+            "field contains NaN at node ({}, {})",
+            k / grid.nx,
+            k % grid.nx
+        )));
     }
     let (nx, ny) = (grid.nx, grid.ny);
     if nx < 2 || ny < 2 {
@@ -213,7 +217,12 @@ mod tests {
 
     #[test]
     fn circle_gives_one_closed_loop_near_the_circle() {
-        let g = GridSpec { origin: [-1.0, -1.0], dx: 0.05, ny: 41, nx: 41 };
+        let g = GridSpec {
+            origin: [-1.0, -1.0],
+            dx: 0.05,
+            ny: 41,
+            nx: 41,
+        };
         let f = sample(g, |x, y| (x * x + y * y).sqrt() - 0.5);
         let lines = isolines(&f, g, 0.0).unwrap();
         assert_eq!(lines.len(), 1);
@@ -226,7 +235,12 @@ mod tests {
 
     #[test]
     fn linear_field_vertices_are_exact_crossings() {
-        let g = GridSpec { origin: [0.0, 0.0], dx: 0.1, ny: 6, nx: 7 };
+        let g = GridSpec {
+            origin: [0.0, 0.0],
+            dx: 0.1,
+            ny: 6,
+            nx: 7,
+        };
         let f = sample(g, |x, y| 0.3 * x + y - 0.27);
         let lines = isolines(&f, g, 0.0).unwrap();
         assert_eq!(lines.len(), 1);
@@ -238,7 +252,12 @@ mod tests {
 
     #[test]
     fn saddle_is_resolved_by_the_cell_centre() {
-        let g = GridSpec { origin: [0.0, 0.0], dx: 1.0, ny: 2, nx: 2 };
+        let g = GridSpec {
+            origin: [0.0, 0.0],
+            dx: 1.0,
+            ny: 2,
+            nx: 2,
+        };
         // a and c inside (−1), b and d outside (+1): centre 0 is outside (not < 0) → the inside
         // corners are cut off separately: two open segments.
         let lines = isolines(&[-1.0, 1.0, 1.0, -1.0], g, 0.0).unwrap();

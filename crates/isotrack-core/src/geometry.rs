@@ -97,7 +97,14 @@ mod tests {
     #[test]
     fn concave_polygon_containment() {
         // An L shape.
-        let l = Polygon::new(vec![[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [1.0, 1.0], [1.0, 2.0], [0.0, 2.0]]);
+        let l = Polygon::new(vec![
+            [0.0, 0.0],
+            [2.0, 0.0],
+            [2.0, 1.0],
+            [1.0, 1.0],
+            [1.0, 2.0],
+            [0.0, 2.0],
+        ]);
         assert!(l.contains([0.5, 1.5]));
         assert!(!l.contains([1.5, 1.5]));
         assert!((l.signed_area() - 3.0).abs() < 1e-12);

@@ -113,7 +113,10 @@ mod tests {
             let fd = (w(r as f64 + e) - w(r as f64 - e)) / (2.0 * e);
             // ∇W = s(r)·r_vec, so its radial component is s(r)·r.
             let analytic = (k.spiky_grad_factor(r) * r) as f64;
-            assert!((analytic - fd).abs() < 1e-3 * fd.abs().max(1.0), "r={r} {analytic} {fd}");
+            assert!(
+                (analytic - fd).abs() < 1e-3 * fd.abs().max(1.0),
+                "r={r} {analytic} {fd}"
+            );
         }
     }
 }

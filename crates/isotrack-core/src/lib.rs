@@ -12,6 +12,7 @@ pub mod kernels;
 pub mod levelset;
 pub mod mlp;
 pub mod model;
+pub mod narrowband;
 pub mod neighbors;
 pub mod scene;
 pub mod sph;

@@ -36,7 +36,12 @@ impl Mlp {
             }
         }
         let (weights, biases) = wb.into_iter().unzip();
-        Ok(Mlp { layers: layers.to_vec(), weights, biases, activation })
+        Ok(Mlp {
+            layers: layers.to_vec(),
+            weights,
+            biases,
+            activation,
+        })
     }
 
     /// Number of parameters.
@@ -45,7 +50,70 @@ impl Mlp {
     }
 
     /// `out[r] = net((x[r] − mean)·scale)` for row-major `x` of shape `(out.len(), layers[0])`.
+    ///
+    /// Two-hidden-layer nets of widths 64 and 32 with at most 8 inputs (the proposed
+    /// architecture) take a fused per-row kernel (weights transposed, activations in
+    /// registers, AVX2+FMA when the CPU has it); others take blocked `sgemm`. Results agree
+    /// with an exact evaluation to f32 rounding (the summation order differs by path).
     pub fn forward(&self, x: &[f32], mean: &[f32], scale: &[f32], out: &mut [f32]) {
+        if self.layers.len() == 4 && self.layers[1] == 64 && self.layers[2] == 32 && self.layers[0] <= 8 {
+            return self.forward_fused::<64, 32>(x, mean, scale, out);
+        }
+        self.forward_gemm(x, mean, scale, out)
+    }
+
+    fn forward_fused<const H1: usize, const H2: usize>(&self, x: &[f32], mean: &[f32], scale: &[f32], out: &mut [f32]) {
+        let nin = self.layers[0];
+        let slope = match self.activation {
+            Activation::LeakyRelu(s) => s,
+            Activation::Identity => 1.0,
+        };
+        // Transposed weights (in, out); the input standardisation folded into layer 0:
+        // W0·((x − mean)·scale) + b0 = (W0·diag(scale))·x + (b0 − W0·diag(scale)·mean).
+        let mut w0t = [[0.0f32; H1]; 8];
+        let mut b0 = [0.0f32; H1];
+        for o in 0..H1 {
+            let mut b = self.biases[0][o];
+            for c in 0..nin {
+                let w = self.weights[0][o * nin + c] * scale[c];
+                w0t[c][o] = w;
+                b -= w * mean[c];
+            }
+            b0[o] = b;
+        }
+        let mut w1t = vec![[0.0f32; H2]; H1];
+        for o in 0..H2 {
+            for c in 0..H1 {
+                w1t[c][o] = self.weights[1][o * H1 + c];
+            }
+        }
+        let mut b1 = [0.0f32; H2];
+        b1.copy_from_slice(&self.biases[1]);
+        let mut w2 = [0.0f32; H2];
+        w2.copy_from_slice(&self.weights[2]);
+        let b2 = self.biases[2][0];
+        let k = Fused {
+            nin,
+            w0t: &w0t,
+            b0: &b0,
+            w1t: &w1t,
+            b1: &b1,
+            w2: &w2,
+            b2,
+            slope,
+        };
+        let run = |(blk, out): (usize, &mut [f32])| {
+            let x = &x[blk * BLOCK * nin..(blk * BLOCK + out.len()) * nin];
+            k.rows(x, out);
+        };
+        if out.len() <= BLOCK {
+            run((0, out));
+        } else {
+            out.par_chunks_mut(BLOCK).enumerate().for_each(run);
+        }
+    }
+
+    fn forward_gemm(&self, x: &[f32], mean: &[f32], scale: &[f32], out: &mut [f32]) {
         let nin = self.layers[0];
         let widest = *self.layers.iter().max().unwrap();
         out.par_chunks_mut(BLOCK).enumerate().for_each_init(
@@ -67,11 +135,20 @@ impl Mlp {
                     // b (rows × n_out) += a (rows × n_in) · wᵀ (n_in × n_out); w is (n_out, n_in).
                     unsafe {
                         matrixmultiply::sgemm(
-                            rows, n_in, n_out, 1.0,
-                            a.as_ptr(), n_in as isize, 1,
-                            w.as_ptr(), 1, n_in as isize,
+                            rows,
+                            n_in,
+                            n_out,
                             1.0,
-                            b.as_mut_ptr(), n_out as isize, 1,
+                            a.as_ptr(),
+                            n_in as isize,
+                            1,
+                            w.as_ptr(),
+                            1,
+                            n_in as isize,
+                            1.0,
+                            b.as_mut_ptr(),
+                            n_out as isize,
+                            1,
                         );
                     }
                     if k < last {
@@ -88,6 +165,117 @@ impl Mlp {
                 out.copy_from_slice(&a[..rows]);
             },
         );
+    }
+}
+
+/// The fused 2-hidden-layer kernel's prepared weights.
+struct Fused<'a, const H1: usize, const H2: usize> {
+    nin: usize,
+    w0t: &'a [[f32; H1]; 8],
+    b0: &'a [f32; H1],
+    w1t: &'a [[f32; H2]],
+    b1: &'a [f32; H2],
+    w2: &'a [f32; H2],
+    b2: f32,
+    slope: f32,
+}
+
+impl<const H1: usize, const H2: usize> Fused<'_, H1, H2> {
+    fn rows(&self, x: &[f32], out: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+                unsafe { self.rows_avx2(x, out) };
+                return;
+            }
+        }
+        self.rows_generic::<false>(x, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn rows_avx2(&self, x: &[f32], out: &mut [f32]) {
+        self.rows_generic::<true>(x, out)
+    }
+
+    #[inline(always)]
+    fn rows_generic<const FMA: bool>(&self, x: &[f32], out: &mut [f32]) {
+        let nin = self.nin;
+        // Two rows at a time: twice the independent accumulator chains per weight load.
+        let mut pairs = out.chunks_exact_mut(2);
+        let mut r = 0;
+        for o in &mut pairs {
+            let (xa, xb) = (&x[r * nin..(r + 1) * nin], &x[(r + 1) * nin..(r + 2) * nin]);
+            let (mut ha, mut hb) = (*self.b0, *self.b0);
+            for c in 0..nin {
+                let (a, b) = (xa[c], xb[c]);
+                let w = &self.w0t[c];
+                for k in 0..H1 {
+                    ha[k] = mac::<FMA>(ha[k], a, w[k]);
+                    hb[k] = mac::<FMA>(hb[k], b, w[k]);
+                }
+            }
+            for k in 0..H1 {
+                ha[k] = if ha[k] < 0.0 { ha[k] * self.slope } else { ha[k] };
+                hb[k] = if hb[k] < 0.0 { hb[k] * self.slope } else { hb[k] };
+            }
+            let (mut ga, mut gb) = (*self.b1, *self.b1);
+            for c in 0..H1 {
+                let (a, b) = (ha[c], hb[c]);
+                let w = &self.w1t[c];
+                for k in 0..H2 {
+                    ga[k] = mac::<FMA>(ga[k], a, w[k]);
+                    gb[k] = mac::<FMA>(gb[k], b, w[k]);
+                }
+            }
+            o[0] = self.head::<FMA>(&ga);
+            o[1] = self.head::<FMA>(&gb);
+            r += 2;
+        }
+        for o in pairs.into_remainder() {
+            let xr = &x[r * nin..(r + 1) * nin];
+            let mut h1 = *self.b0;
+            for c in 0..nin {
+                let a = xr[c];
+                let w = &self.w0t[c];
+                for k in 0..H1 {
+                    h1[k] = mac::<FMA>(h1[k], a, w[k]);
+                }
+            }
+            for v in h1.iter_mut() {
+                *v = if *v < 0.0 { *v * self.slope } else { *v };
+            }
+            let mut h2 = *self.b1;
+            for c in 0..H1 {
+                let a = h1[c];
+                let w = &self.w1t[c];
+                for k in 0..H2 {
+                    h2[k] = mac::<FMA>(h2[k], a, w[k]);
+                }
+            }
+            *o = self.head::<FMA>(&h2);
+        }
+    }
+
+    /// Activation of the last hidden layer and the 1-output layer.
+    #[inline(always)]
+    fn head<const FMA: bool>(&self, h2: &[f32; H2]) -> f32 {
+        let mut acc = [0.0f32; 8];
+        for k in 0..H2 {
+            let v = if h2[k] < 0.0 { h2[k] * self.slope } else { h2[k] };
+            acc[k % 8] = mac::<FMA>(acc[k % 8], v, self.w2[k]);
+        }
+        self.b2 + acc.iter().sum::<f32>()
+    }
+}
+
+#[inline(always)]
+fn mac<const FMA: bool>(acc: f32, a: f32, w: f32) -> f32 {
+    if FMA {
+        a.mul_add(w, acc)
+    } else {
+        acc + a * w
     }
 }
 
@@ -108,7 +296,11 @@ mod tests {
                         .collect();
                     if k + 1 < m.weights.len() {
                         if let Activation::LeakyRelu(s) = m.activation {
-                            z.iter_mut().for_each(|v| if *v < 0.0 { *v *= s as f64 });
+                            z.iter_mut().for_each(|v| {
+                                if *v < 0.0 {
+                                    *v *= s as f64
+                                }
+                            });
                         }
                     }
                     a = z;
@@ -128,17 +320,38 @@ mod tests {
         };
         let wb: Vec<(Vec<f32>, Vec<f32>)> = (0..3)
             .map(|k| {
-                ((0..layers[k] * layers[k + 1]).map(|_| rnd()).collect(), (0..layers[k + 1]).map(|_| rnd()).collect())
+                (
+                    (0..layers[k] * layers[k + 1]).map(|_| rnd()).collect(),
+                    (0..layers[k + 1]).map(|_| rnd()).collect(),
+                )
             })
             .collect();
         let m = Mlp::new(&layers, wb, Activation::LeakyRelu(0.01)).unwrap();
+        let (mean, scale) = ([0.3f32, -0.2, 0.0, 1.0, 0.5], [1.0f32, 2.0, 0.5, 1.0, 1.5]);
         for n in [1usize, 7, 256, 257, 1000] {
             let x: Vec<f32> = (0..n * 5).map(|_| rnd() * 4.0).collect();
-            let mut out = vec![0.0; n];
-            m.forward(&x, &[0.0; 5], &[1.0; 5], &mut out);
-            let r = reference(&m, &x);
+            let xs: Vec<f32> = x
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| (v - mean[i % 5]) * scale[i % 5])
+                .collect();
+            let r = reference(&m, &xs);
+            let (mut fused, mut gemm) = (vec![0.0; n], vec![0.0; n]);
+            m.forward(&x, &mean, &scale, &mut fused);
+            m.forward_gemm(&x, &mean, &scale, &mut gemm);
             for i in 0..n {
-                assert!((out[i] as f64 - r[i]).abs() < 1e-5, "n={n} row {i}: {} vs {}", out[i], r[i]);
+                assert!(
+                    (fused[i] as f64 - r[i]).abs() < 2e-5,
+                    "n={n} row {i}: {} vs {}",
+                    fused[i],
+                    r[i]
+                );
+                assert!(
+                    (gemm[i] as f64 - r[i]).abs() < 2e-5,
+                    "n={n} row {i}: {} vs {}",
+                    gemm[i],
+                    r[i]
+                );
             }
         }
     }

@@ -33,7 +33,9 @@ fn merr(msg: impl Into<String>) -> Error {
 }
 
 fn json<T: serde::de::DeserializeOwned>(meta: &HashMap<String, String>, key: &str) -> Result<T> {
-    let raw = meta.get(key).ok_or_else(|| merr(format!("metadata entry `{key}` is missing")))?;
+    let raw = meta
+        .get(key)
+        .ok_or_else(|| merr(format!("metadata entry `{key}` is missing")))?;
     serde_json::from_str(raw).map_err(|e| merr(format!("metadata entry `{key}` is not valid: {e}")))
 }
 
@@ -59,10 +61,15 @@ impl Model {
                 "model file version {version} is newer than this isotrack supports ({MODEL_FORMAT_VERSION})"
             )));
         }
-        let arch = meta.get("arch").cloned().ok_or_else(|| merr("metadata entry `arch` is missing"))?;
+        let arch = meta
+            .get("arch")
+            .cloned()
+            .ok_or_else(|| merr("metadata entry `arch` is missing"))?;
         let arch = arch.trim_matches('"').to_string();
         if arch == "lstm" {
-            return Err(merr("the LSTM model runs in PyTorch only; native inference takes MLP models"));
+            return Err(merr(
+                "the LSTM model runs in PyTorch only; native inference takes MLP models",
+            ));
         }
         let layers: Vec<usize> = json(&meta, "layers")?;
         let activation: String = meta.get("activation").cloned().unwrap_or_else(|| "leaky_relu".into());
@@ -96,7 +103,10 @@ impl Model {
         if feature_mean.len() != features.len() || feature_std.len() != features.len() {
             return Err(merr("feature_mean/feature_std do not match the features"));
         }
-        if feature_std.iter().chain([&target_std]).any(|s| !(s.is_finite() && *s > 0.0))
+        if feature_std
+            .iter()
+            .chain([&target_std])
+            .any(|s| !(s.is_finite() && *s > 0.0))
             || feature_mean.iter().chain([&target_mean]).any(|m| !m.is_finite())
             || !offset_c.is_finite()
         {
@@ -144,7 +154,11 @@ impl Model {
             )));
         }
         if let Some(i) = features.iter().position(|v| !v.is_finite()) {
-            return Err(Error::InvalidInput(format!("features must be finite; row {} has {}", i / k, features[i])));
+            return Err(Error::InvalidInput(format!(
+                "features must be finite; row {} has {}",
+                i / k,
+                features[i]
+            )));
         }
         let scale: Vec<f32> = self.feature_std.iter().map(|s| 1.0 / s).collect();
         self.mlp.forward(features, &self.feature_mean, &scale, out);
@@ -155,14 +169,23 @@ impl Model {
 }
 
 fn tensor(st: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
-    let t = st.tensor(name).map_err(|_| merr(format!("tensor `{name}` is missing")))?;
+    let t = st
+        .tensor(name)
+        .map_err(|_| merr(format!("tensor `{name}` is missing")))?;
     if t.dtype() != safetensors::Dtype::F32 {
         return Err(merr(format!("tensor `{name}` is {:?}, expected F32", t.dtype())));
     }
     if t.shape() != shape {
-        return Err(merr(format!("tensor `{name}` has shape {:?}, expected {shape:?}", t.shape())));
+        return Err(merr(format!(
+            "tensor `{name}` has shape {:?}, expected {shape:?}",
+            t.shape()
+        )));
     }
-    let v: Vec<f32> = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    let v: Vec<f32> = t
+        .data()
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
     if v.iter().any(|x| !x.is_finite()) {
         return Err(merr(format!("tensor `{name}` holds non-finite values")));
     }

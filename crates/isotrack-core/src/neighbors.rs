@@ -38,7 +38,14 @@ impl CellGrid {
         }
         let nx = ((w / cell).floor() as usize + 1).max(1);
         let ny = ((hgt / cell).floor() as usize + 1).max(1);
-        CellGrid { origin: lo, inv_cell: 1.0 / cell, cell, nx, ny, cell_start: vec![0; nx * ny + 1] }
+        CellGrid {
+            origin: lo,
+            inv_cell: 1.0 / cell,
+            cell,
+            nx,
+            ny,
+            cell_start: vec![0; nx * ny + 1],
+        }
     }
 
     /// Cell coordinates of a point, clamped into the grid.
@@ -50,6 +57,16 @@ impl CellGrid {
         let cx = (cx.max(0.0) as usize).min(self.nx - 1);
         let cy = (cy.max(0.0) as usize).min(self.ny - 1);
         (cx, cy)
+    }
+
+    /// The gridded box `[lo, hi]` (metres): every binned point lies inside it, except points
+    /// clamped into the border cells from outside.
+    pub fn extent(&self) -> ([f64; 2], [f64; 2]) {
+        let hi = [
+            self.origin[0] + self.nx as f64 * self.cell,
+            self.origin[1] + self.ny as f64 * self.cell,
+        ];
+        (self.origin, hi)
     }
 
     #[inline(always)]
@@ -91,7 +108,10 @@ impl CellGrid {
         let x1 = (cx + 1).min(self.nx - 1);
         let y0 = cy.saturating_sub(1);
         let y1 = (cy + 1).min(self.ny - 1);
-        let mut r = NeighbourRanges { ranges: [(0, 0); 3], len: 0 };
+        let mut r = NeighbourRanges {
+            ranges: [(0, 0); 3],
+            len: 0,
+        };
         for row in y0..=y1 {
             let a = self.cell_start[row * self.nx + x0];
             let b = self.cell_start[row * self.nx + x1 + 1];
@@ -190,8 +210,9 @@ mod tests {
     #[test]
     fn neighbour_search_equals_brute_force_on_random_points() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let pts: Vec<[f64; 2]> =
-            (0..2000).map(|_| [rng.random_range(-1.0..2.0), rng.random_range(0.0..1.0)]).collect();
+        let pts: Vec<[f64; 2]> = (0..2000)
+            .map(|_| [rng.random_range(-1.0..2.0), rng.random_range(0.0..1.0)])
+            .collect();
         let r = 0.07;
         let idx = PointIndex::new(&pts, r);
         for q in pts.iter().take(300).chain([[-5.0, 3.0], [0.5, -0.03]].iter()) {

@@ -204,7 +204,9 @@ fn shape_polygon(
 ) -> Result<Polygon> {
     let n = rect.is_some() as u8 + polygon.is_some() as u8 + circle.is_some() as u8;
     if n != 1 {
-        return Err(scene_err(format!("{what} needs exactly one of `rect`, `polygon`, `circle`")));
+        return Err(scene_err(format!(
+            "{what} needs exactly one of `rect`, `polygon`, `circle`"
+        )));
     }
     if let Some(r) = rect {
         finite2(r.min, &format!("{what}.rect.min"))?;
@@ -248,7 +250,9 @@ impl Scene {
     pub fn parse(toml_text: &str, spacing: Option<f64>) -> Result<Scene> {
         let file: SceneFile = toml::from_str(toml_text).map_err(|e| {
             // One line: "line L: <what is wrong>" (the key is named in the message).
-            let line = e.span().map(|s| toml_text[..s.start.min(toml_text.len())].matches('\n').count() + 1);
+            let line = e
+                .span()
+                .map(|s| toml_text[..s.start.min(toml_text.len())].matches('\n').count() + 1);
             let msg = e.message().trim().replace('\n', " ");
             match line {
                 Some(l) => scene_err(format!("line {l}: {msg}")),
@@ -257,7 +261,9 @@ impl Scene {
         })?;
         let d = spacing.unwrap_or(file.spacing);
         if !(d.is_finite() && d > 0.0) {
-            return Err(scene_err(format!("spacing must be a positive length in metres, got {d}")));
+            return Err(scene_err(format!(
+                "spacing must be a positive length in metres, got {d}"
+            )));
         }
         if file.frames == 0 {
             return Err(scene_err("frames must be at least 1"));
@@ -286,15 +292,23 @@ impl Scene {
         let height = dom.max[1] - dom.min[1];
         let g = (gravity[0].powi(2) + gravity[1].powi(2)).sqrt();
         // Weakly compressible: c at least ten times the free-fall speed over the domain.
-        let c = pos(ph.sound_speed, "sound_speed", (10.0 * (2.0 * g.max(1.0) * height).sqrt()).max(10.0))?;
+        let c = pos(
+            ph.sound_speed,
+            "sound_speed",
+            (10.0 * (2.0 * g.max(1.0) * height).sqrt()).max(10.0),
+        )?;
         let h_factor = pos(ph.h_factor, "h_factor", DEFAULT_H_FACTOR)?;
-        let mu = ph.viscosity.unwrap_or(DEFAULT_VISCOSITY_FACTOR * rho0 * h_factor * d * c);
+        let mu = ph
+            .viscosity
+            .unwrap_or(DEFAULT_VISCOSITY_FACTOR * rho0 * h_factor * d * c);
         if !(mu.is_finite() && mu >= 0.0) {
             return Err(scene_err(format!("physics.viscosity must be non-negative, got {mu}")));
         }
         let jitter = ph.jitter.unwrap_or(0.0);
         if !(jitter.is_finite() && (0.0..=0.5).contains(&jitter)) {
-            return Err(scene_err(format!("physics.jitter must be within [0, 0.5], got {jitter}")));
+            return Err(scene_err(format!(
+                "physics.jitter must be within [0, 0.5], got {jitter}"
+            )));
         }
         let drag_speed_cap = pos(ph.drag_speed_cap, "drag_speed_cap", c / 10.0)?;
         let params = Params {
@@ -374,7 +388,14 @@ impl Scene {
             )));
         }
         let drags = file.drag.clone();
-        Ok(Scene { file, toml: toml_text.to_string(), params, obstacles, fluids, drags })
+        Ok(Scene {
+            file,
+            toml: toml_text.to_string(),
+            params,
+            obstacles,
+            fluids,
+            drags,
+        })
     }
 
     /// Initial fluid particles: a lattice of spacing d (cell centres), inside the fluid shapes,
@@ -393,7 +414,10 @@ impl Scene {
             let j1 = ((hi[1] - p.domain_min[1]) / d).ceil() as i64;
             for j in j0..=j1 {
                 for i in i0..=i1 {
-                    let q = [p.domain_min[0] + (i as f64 + 0.5) * d, p.domain_min[1] + (j as f64 + 0.5) * d];
+                    let q = [
+                        p.domain_min[0] + (i as f64 + 0.5) * d,
+                        p.domain_min[1] + (j as f64 + 0.5) * d,
+                    ];
                     if !poly.contains(q) || self.obstacles.iter().any(|o| o.contains(q)) {
                         continue;
                     }
@@ -421,7 +445,10 @@ impl Scene {
         let mut keep_x = Vec::with_capacity(x.len());
         let mut keep_v = Vec::with_capacity(v.len());
         for (q, vel) in x.into_iter().zip(v) {
-            let key = (((q[0] - p.domain_min[0]) / d).floor() as i64, ((q[1] - p.domain_min[1]) / d).floor() as i64);
+            let key = (
+                ((q[0] - p.domain_min[0]) / d).floor() as i64,
+                ((q[1] - p.domain_min[1]) / d).floor() as i64,
+            );
             if seen.insert(key) {
                 keep_x.push(q);
                 keep_v.push(vel);
@@ -431,7 +458,10 @@ impl Scene {
             return Err(scene_err("the fluid blocks contain no particle at this spacing"));
         }
         if keep_x.len() > MAX_PARTICLES {
-            return Err(scene_err(format!("{} particles exceed the limit of {MAX_PARTICLES}", keep_x.len())));
+            return Err(scene_err(format!(
+                "{} particles exceed the limit of {MAX_PARTICLES}",
+                keep_x.len()
+            )));
         }
         Ok((keep_x, keep_v))
     }
@@ -477,10 +507,19 @@ rect = { min = [0.0, 0.0], max = [0.5, 0.5] }
 
     #[test]
     fn bad_values_are_errors() {
-        assert!(Scene::parse(MIN, Some(0.0)).unwrap_err().to_string().contains("spacing"));
-        assert!(Scene::parse(MIN, Some(-1.0)).unwrap_err().to_string().contains("spacing"));
+        assert!(Scene::parse(MIN, Some(0.0))
+            .unwrap_err()
+            .to_string()
+            .contains("spacing"));
+        assert!(Scene::parse(MIN, Some(-1.0))
+            .unwrap_err()
+            .to_string()
+            .contains("spacing"));
         let out = MIN.replace("max = [0.5, 0.5]", "max = [1.5, 0.5]");
-        assert!(Scene::parse(&out, None).unwrap_err().to_string().contains("outside the domain"));
+        assert!(Scene::parse(&out, None)
+            .unwrap_err()
+            .to_string()
+            .contains("outside the domain"));
         assert!(Scene::parse("name = ", None).is_err());
         assert!(Scene::parse(MIN, Some(1e-6)).unwrap_err().to_string().contains("limit"));
     }

@@ -73,7 +73,11 @@ fn scripted_drag(d: &DragPath, t: f64) -> Option<DragState> {
             let a = d.path[k];
             let b = d.path[k + 1];
             let u = if l > 0.0 { (s / l).min(1.0) } else { 0.0 };
-            let dir = if l > 0.0 { [(b[0] - a[0]) / l, (b[1] - a[1]) / l] } else { [0.0, 0.0] };
+            let dir = if l > 0.0 {
+                [(b[0] - a[0]) / l, (b[1] - a[1]) / l]
+            } else {
+                [0.0, 0.0]
+            };
             return Some(DragState {
                 pos: [a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])],
                 vel: [dir[0] * speed, dir[1] * speed],
@@ -220,7 +224,10 @@ impl Simulation {
                 n
             )));
         }
-        if x.iter().chain(v.iter()).any(|q| !(q[0].is_finite() && q[1].is_finite())) {
+        if x.iter()
+            .chain(v.iter())
+            .any(|q| !(q[0].is_finite() && q[1].is_finite()))
+        {
             return Err(Error::InvalidInput("state must be finite".into()));
         }
         if !(time.is_finite() && time >= 0.0) {
@@ -245,7 +252,9 @@ impl Simulation {
             return Err(Error::InvalidInput("drag position must be finite".into()));
         }
         if !(radius.is_finite() && radius > 0.0) {
-            return Err(Error::InvalidInput(format!("drag radius must be positive, got {radius}")));
+            return Err(Error::InvalidInput(format!(
+                "drag radius must be positive, got {radius}"
+            )));
         }
         let from = self.live.map(|l| l.to).unwrap_or(pos);
         self.live = Some(LiveDrag { from, to: pos, radius });
@@ -263,7 +272,10 @@ impl Simulation {
             let t0 = self.frame as f64 * fdt;
             let u = ((t - t0) / fdt).clamp(0.0, 1.0);
             return Some(DragState {
-                pos: [l.from[0] + u * (l.to[0] - l.from[0]), l.from[1] + u * (l.to[1] - l.from[1])],
+                pos: [
+                    l.from[0] + u * (l.to[0] - l.from[0]),
+                    l.from[1] + u * (l.to[1] - l.from[1]),
+                ],
                 vel: [(l.to[0] - l.from[0]) / fdt, (l.to[1] - l.from[1]) / fdt],
                 radius: l.radius,
             });
@@ -279,7 +291,9 @@ impl Simulation {
             self.step_inner(t_end)?;
             guard += 1;
             if guard > 10_000_000 {
-                return Err(Error::Simulation("time step collapsed (over 10⁷ steps in one frame)".into()));
+                return Err(Error::Simulation(
+                    "time step collapsed (over 10⁷ steps in one frame)".into(),
+                ));
             }
         }
         self.time = t_end;
@@ -325,7 +339,8 @@ impl Simulation {
     fn sort_and_neighbours(&mut self) {
         let grid = &mut self.grid;
         self.keys.clear();
-        self.keys.extend(self.x.iter().map(|q| grid.cell_of(q[0] as f64, q[1] as f64) as u32));
+        self.keys
+            .extend(self.x.iter().map(|q| grid.cell_of(q[0] as f64, q[1] as f64) as u32));
         grid.sort(&self.keys, &mut self.order);
         // Ties within a cell by particle id: the order then depends only on the positions.
         for c in 0..grid.nx * grid.ny {
@@ -493,63 +508,78 @@ impl Simulation {
         let (px, py, rad) = (drag.pos[0] as f32, drag.pos[1] as f32, drag.radius as f32);
         // Particles also get pushed out of the cursor's core, so a still cursor displaces fluid.
         let push = (0.25 * cap) as f32;
-        self.v.par_iter_mut().zip(self.x.par_iter()).zip(self.active.par_iter_mut()).for_each(|((v, x), act)| {
-            let dx = [x[0] - px, x[1] - py];
-            let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
-            if r >= rad {
-                *act = 0;
-                return;
-            }
-            *act = 1;
-            let w = (1.0 - r / rad) * (1.0 - r / rad);
-            let rhat = if r > 0.0 { [dx[0] / r, dx[1] / r] } else { [0.0, 0.0] };
-            let target = [u[0] + push * w * rhat[0], u[1] + push * w * rhat[1]];
-            let b = blend * w;
-            v[0] += b * (target[0] - v[0]);
-            v[1] += b * (target[1] - v[1]);
-        });
+        self.v
+            .par_iter_mut()
+            .zip(self.x.par_iter())
+            .zip(self.active.par_iter_mut())
+            .for_each(|((v, x), act)| {
+                let dx = [x[0] - px, x[1] - py];
+                let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
+                if r >= rad {
+                    *act = 0;
+                    return;
+                }
+                *act = 1;
+                let w = (1.0 - r / rad) * (1.0 - r / rad);
+                let rhat = if r > 0.0 { [dx[0] / r, dx[1] / r] } else { [0.0, 0.0] };
+                let target = [u[0] + push * w * rhat[0], u[1] + push * w * rhat[1]];
+                let b = blend * w;
+                v[0] += b * (target[0] - v[0]);
+                v[1] += b * (target[1] - v[1]);
+            });
     }
 
     fn integrate(&mut self, dt: f64) {
         let dt = dt as f32;
         let pr = &self.params;
-        let (lo, hi) = ([pr.domain_min[0] as f32, pr.domain_min[1] as f32], [pr.domain_max[0] as f32, pr.domain_max[1] as f32]);
+        let (lo, hi) = (
+            [pr.domain_min[0] as f32, pr.domain_min[1] as f32],
+            [pr.domain_max[0] as f32, pr.domain_max[1] as f32],
+        );
         let open = pr.open;
         let obstacles = &self.obstacles;
         let eps = (1e-3 * pr.d) as f32;
-        self.x.par_iter_mut().zip(self.v.par_iter_mut()).zip(self.acc.par_iter()).for_each(|((x, v), a)| {
-            v[0] += a[0] * dt;
-            v[1] += a[1] * dt;
-            x[0] += v[0] * dt;
-            x[1] += v[1] * dt;
-            if !open {
-                // Safety projection: the boundary particles should already stop the fluid;
-                // this only catches a rare particle that got through, without adding energy.
-                for ax in 0..2 {
-                    if x[ax] < lo[ax] + eps {
-                        x[ax] = lo[ax] + eps;
-                        v[ax] = v[ax].max(0.0);
-                    } else if x[ax] > hi[ax] - eps {
-                        x[ax] = hi[ax] - eps;
-                        v[ax] = v[ax].min(0.0);
+        self.x
+            .par_iter_mut()
+            .zip(self.v.par_iter_mut())
+            .zip(self.acc.par_iter())
+            .for_each(|((x, v), a)| {
+                v[0] += a[0] * dt;
+                v[1] += a[1] * dt;
+                x[0] += v[0] * dt;
+                x[1] += v[1] * dt;
+                if !open {
+                    // Safety projection: the boundary particles should already stop the fluid;
+                    // this only catches a rare particle that got through, without adding energy.
+                    for ax in 0..2 {
+                        if x[ax] < lo[ax] + eps {
+                            x[ax] = lo[ax] + eps;
+                            v[ax] = v[ax].max(0.0);
+                        } else if x[ax] > hi[ax] - eps {
+                            x[ax] = hi[ax] - eps;
+                            v[ax] = v[ax].min(0.0);
+                        }
                     }
                 }
-            }
-            for o in obstacles {
-                let q = [x[0] as f64, x[1] as f64];
-                if o.contains(q) {
-                    let (c, dist) = o.closest_boundary_point(q);
-                    let n = if dist > 0.0 { [(c[0] - q[0]) / dist, (c[1] - q[1]) / dist] } else { [0.0, 1.0] };
-                    x[0] = (c[0] + n[0] * eps as f64) as f32;
-                    x[1] = (c[1] + n[1] * eps as f64) as f32;
-                    let vn = v[0] * n[0] as f32 + v[1] * n[1] as f32;
-                    if vn < 0.0 {
-                        v[0] -= vn * n[0] as f32;
-                        v[1] -= vn * n[1] as f32;
+                for o in obstacles {
+                    let q = [x[0] as f64, x[1] as f64];
+                    if o.contains(q) {
+                        let (c, dist) = o.closest_boundary_point(q);
+                        let n = if dist > 0.0 {
+                            [(c[0] - q[0]) / dist, (c[1] - q[1]) / dist]
+                        } else {
+                            [0.0, 1.0]
+                        };
+                        x[0] = (c[0] + n[0] * eps as f64) as f32;
+                        x[1] = (c[1] + n[1] * eps as f64) as f32;
+                        let vn = v[0] * n[0] as f32 + v[1] * n[1] as f32;
+                        if vn < 0.0 {
+                            v[0] -= vn * n[0] as f32;
+                            v[1] -= vn * n[1] as f32;
+                        }
                     }
                 }
-            }
-        });
+            });
     }
 
     /// Copy the cell-ordered arrays into id order.
@@ -581,6 +611,8 @@ impl Simulation {
     /// Total linear momentum Σ m v (kg·m/s per unit depth), accumulated in f64.
     pub fn momentum(&self) -> [f64; 2] {
         let m = self.params.mass;
-        self.v.iter().fold([0.0, 0.0], |acc, v| [acc[0] + m * v[0] as f64, acc[1] + m * v[1] as f64])
+        self.v.iter().fold([0.0, 0.0], |acc, v| {
+            [acc[0] + m * v[0] as f64, acc[1] + m * v[1] as f64]
+        })
     }
 }

@@ -66,20 +66,34 @@ fn hydrostatic_tank_settles_to_rest_density_and_linear_pressure() {
     // Least-squares slope dp/dz over the particles below the top layers: must be ρ0·g.
     let mz = pts.iter().map(|p| p.0).sum::<f64>() / pts.len() as f64;
     let mp = pts.iter().map(|p| p.1).sum::<f64>() / pts.len() as f64;
-    let slope = pts.iter().map(|p| (p.0 - mz) * (p.1 - mp)).sum::<f64>() / pts.iter().map(|p| (p.0 - mz).powi(2)).sum::<f64>();
+    let slope =
+        pts.iter().map(|p| (p.0 - mz) * (p.1 - mp)).sum::<f64>() / pts.iter().map(|p| (p.0 - mz).powi(2)).sum::<f64>();
     println!("dp/dz = {slope:.1} Pa/m, rho0 g = {:.1}", rho0 * g);
-    assert!((slope - rho0 * g).abs() / (rho0 * g) < 0.10, "hydrostatic gradient {slope}");
+    assert!(
+        (slope - rho0 * g).abs() / (rho0 * g) < 0.10,
+        "hydrostatic gradient {slope}"
+    );
     for (ps, zs, c) in sums {
         if c >= 600 {
             let expect = rho0 * g * zs / c as f64;
             let rel = (ps / c as f64 - expect).abs() / expect;
-            println!("depth {:.3} m: p {:.0} Pa, rho0 g z {:.0} Pa ({} particles)", zs / c as f64, ps / c as f64, expect, c);
+            println!(
+                "depth {:.3} m: p {:.0} Pa, rho0 g z {:.0} Pa ({} particles)",
+                zs / c as f64,
+                ps / c as f64,
+                expect,
+                c
+            );
             worst = worst.max(rel);
             count += 1;
         }
     }
     // Speeds have decayed: the tank is at rest.
-    let vmax = sim.v_by_id.iter().map(|v| ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt()).fold(0.0, f64::max);
+    let vmax = sim
+        .v_by_id
+        .iter()
+        .map(|v| ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt())
+        .fold(0.0, f64::max);
     println!("vmax {vmax}");
     assert!(count >= 5);
     assert!(worst < 0.10, "pressure off by {worst}");

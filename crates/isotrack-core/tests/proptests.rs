@@ -32,12 +32,8 @@ fn cases(default: u32) -> u32 {
 }
 
 /// Run `strategy` through `check` for the configured number of cases and report the rate.
-fn fuzz<S: Strategy>(
-    name: &str,
-    default_cases: u32,
-    strategy: S,
-    check: impl Fn(S::Value) -> Result<(), TestCaseError>,
-) where
+fn fuzz<S: Strategy>(name: &str, default_cases: u32, strategy: S, check: impl Fn(S::Value) -> Result<(), TestCaseError>)
+where
     S::Value: std::fmt::Debug,
 {
     let n = cases(default_cases);
@@ -128,14 +124,11 @@ fn mutation() -> impl Strategy<Value = Mutation> {
     prop_oneof![
         (any::<usize>(), 1u8..=255).prop_map(|(i, b)| Mutation::Flip(i, b)),
         (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Mutation::Set(i, b)),
-        (any::<usize>(), prop::sample::select(tokens))
-            .prop_map(|(i, t)| Mutation::Insert(i, t.to_vec())),
-        (any::<usize>(), prop::collection::vec(any::<u8>(), 1..8))
-            .prop_map(|(i, b)| Mutation::Insert(i, b)),
+        (any::<usize>(), prop::sample::select(tokens)).prop_map(|(i, t)| Mutation::Insert(i, t.to_vec())),
+        (any::<usize>(), prop::collection::vec(any::<u8>(), 1..8)).prop_map(|(i, b)| Mutation::Insert(i, b)),
         (any::<usize>(), 1usize..40).prop_map(|(i, n)| Mutation::Delete(i, n)),
         any::<usize>().prop_map(Mutation::Truncate),
-        (any::<usize>(), 1usize..60, any::<usize>())
-            .prop_map(|(a, n, b)| Mutation::Splice(a, n, b)),
+        (any::<usize>(), 1usize..60, any::<usize>()).prop_map(|(a, n, b)| Mutation::Splice(a, n, b)),
     ]
 }
 
@@ -249,12 +242,9 @@ fn fuzz_scene_parser_toml_like_strings() {
         "#",
         "'",
     ]);
-    fuzz(
-        "scene/toml-tokens",
-        2000,
-        prop::collection::vec(tok, 0..80),
-        |v| check_scene(&v.concat(), None),
-    );
+    fuzz("scene/toml-tokens", 2000, prop::collection::vec(tok, 0..80), |v| {
+        check_scene(&v.concat(), None)
+    });
 }
 
 #[test]
@@ -264,18 +254,13 @@ fn fuzz_scene_parser_mutated_builtins() {
         prop::collection::vec(mutation(), 1..6),
         prop::option::of(-1.0f64..0.2),
     );
-    fuzz(
-        "scene/mutated-builtin",
-        3000,
-        strat,
-        |(k, muts, spacing)| {
-            let mut data = SCENES[k].as_bytes().to_vec();
-            for m in &muts {
-                apply(&mut data, m);
-            }
-            check_scene(&String::from_utf8_lossy(&data), spacing)
-        },
-    );
+    fuzz("scene/mutated-builtin", 3000, strat, |(k, muts, spacing)| {
+        let mut data = SCENES[k].as_bytes().to_vec();
+        for m in &muts {
+            apply(&mut data, m);
+        }
+        check_scene(&String::from_utf8_lossy(&data), spacing)
+    });
 }
 
 #[test]
@@ -312,11 +297,7 @@ fn model_file_with(layers: &[usize], seed: u32, meta_layers: Option<&str>) -> Ve
         ));
     };
     for k in 0..layers.len() - 1 {
-        push(
-            format!("layers.{k}.weight"),
-            vec![layers[k + 1], layers[k]],
-            &mut data,
-        );
+        push(format!("layers.{k}.weight"), vec![layers[k + 1], layers[k]], &mut data);
         push(format!("layers.{k}.bias"), vec![layers[k + 1]], &mut data);
     }
     let nf = layers[0];
@@ -326,13 +307,9 @@ fn model_file_with(layers: &[usize], seed: u32, meta_layers: Option<&str>) -> Ve
         .collect();
     let ones = vec!["1.0"; nf].join(",");
     let zeros = vec!["0.0"; nf].join(",");
-    let layers_s = meta_layers.map(str::to_string).unwrap_or_else(|| {
-        layers
-            .iter()
-            .map(|v| v.to_string())
-            .collect::<Vec<_>>()
-            .join(",")
-    });
+    let layers_s = meta_layers
+        .map(str::to_string)
+        .unwrap_or_else(|| layers.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(","));
     let meta = format!(
         "\"__metadata__\":{{\"format\":\"isotrack-model\",\"version\":\"1\",\"arch\":\"proposed\",\
          \"layers\":\"[{layers_s}]\",\"activation\":\"leaky_relu\",\"negative_slope\":\"0.01\",\
@@ -436,32 +413,22 @@ fn fuzz_model_loader_arbitrary_headers() {
 
 #[test]
 fn fuzz_model_loader_mutated_valid_files() {
-    let arch = prop::sample::select(vec![
-        vec![5usize, 64, 32, 1],
-        vec![5, 32, 1],
-        vec![5, 1],
-        vec![2, 4, 1],
-    ]);
+    let arch = prop::sample::select(vec![vec![5usize, 64, 32, 1], vec![5, 32, 1], vec![5, 1], vec![2, 4, 1]]);
     let strat = (arch, any::<u32>(), prop::collection::vec(mutation(), 1..5));
-    fuzz(
-        "model/mutated-valid",
-        3000,
-        strat,
-        |(layers, seed, muts)| {
-            let mut b = model_file(&layers, seed);
-            // Most mutations should hit the header, where the structure is.
-            let hlen = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize + 8;
-            for m in &muts {
-                let m = match m {
-                    Mutation::Flip(i, v) => Mutation::Flip(i % (hlen * 2), *v),
-                    Mutation::Set(i, v) => Mutation::Set(i % (hlen * 2), *v),
-                    other => other.clone(),
-                };
-                apply(&mut b, &m);
-            }
-            check_model(&b)
-        },
-    );
+    fuzz("model/mutated-valid", 3000, strat, |(layers, seed, muts)| {
+        let mut b = model_file(&layers, seed);
+        // Most mutations should hit the header, where the structure is.
+        let hlen = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize + 8;
+        for m in &muts {
+            let m = match m {
+                Mutation::Flip(i, v) => Mutation::Flip(i % (hlen * 2), *v),
+                Mutation::Set(i, v) => Mutation::Set(i % (hlen * 2), *v),
+                other => other.clone(),
+            };
+            apply(&mut b, &m);
+        }
+        check_model(&b)
+    });
 }
 
 #[test]
@@ -491,25 +458,15 @@ fn model_loader_rejects_huge_claims_without_allocating() {
         assert!(Model::from_bytes(&b).is_err());
     }
     // Layer sizes in the metadata that do not match tensors (and would be huge) are rejected.
-    for meta_layers in [
-        "5,999999999999,1",
-        "5,18446744073709551615,1",
-        "5,1,1",
-        "",
-        "-1",
-    ] {
+    for meta_layers in ["5,999999999999,1", "5,18446744073709551615,1", "5,1,1", "", "-1"] {
         let b = model_file_with(&[5, 1], 3, Some(meta_layers));
-        assert!(
-            Model::from_bytes(&b).is_err(),
-            "layers [{meta_layers}] accepted"
-        );
+        assert!(Model::from_bytes(&b).is_err(), "layers [{meta_layers}] accepted");
     }
 }
 
 // --- scenes whose lattice work is unbounded ---------------------------------------------
 
-const TINY: &str =
-    "name = \"tiny\"\nspacing = 0.04\n[domain]\nmin = [0.0, 0.0]\nmax = [1.0, 0.6]\n\
+const TINY: &str = "name = \"tiny\"\nspacing = 0.04\n[domain]\nmin = [0.0, 0.0]\nmax = [1.0, 0.6]\n\
                     [[fluid]]\nrect = { min = [0.0, 0.0], max = [0.3, 0.4] }\n";
 
 /// A small fluid in a huge box, a thin sliver with a huge bounding box, a 1e30 m box: each

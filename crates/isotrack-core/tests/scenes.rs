@@ -15,12 +15,18 @@ fn run(text: &str) {
     let p = &sim.params;
     for x in &sim.x_by_id {
         let (x, y) = (x[0] as f64, x[1] as f64);
-        assert!(x >= p.domain_min[0] && x <= p.domain_max[0] && y >= p.domain_min[1] && y <= p.domain_max[1], "{x} {y} escaped");
+        assert!(
+            x >= p.domain_min[0] && x <= p.domain_max[0] && y >= p.domain_min[1] && y <= p.domain_max[1],
+            "{x} {y} escaped"
+        );
         for o in &sim.obstacles {
             assert!(!o.contains([x, y]), "particle inside an obstacle at {x} {y}");
         }
     }
-    println!("{}: {} particles, t = {:.2} s after 20000 steps", scene.file.name, n0, sim.time);
+    println!(
+        "{}: {} particles, t = {:.2} s after 20000 steps",
+        scene.file.name, n0, sim.time
+    );
 }
 
 macro_rules! scene_test {

@@ -10,13 +10,21 @@ use pyo3::prelude::*;
 fn points(a: &PyReadonlyArray2<f64>) -> PyResult<Vec<[f64; 2]>> {
     let v = a.as_array();
     if v.ncols() != 2 {
-        return Err(PyValueError::new_err(format!("positions must have shape (N, 2), got {:?}", v.shape())));
+        return Err(PyValueError::new_err(format!(
+            "positions must have shape (N, 2), got {:?}",
+            v.shape()
+        )));
     }
     Ok(v.rows().into_iter().map(|r| [r[0], r[1]]).collect())
 }
 
 fn grid(origin: (f64, f64), dx: f64, shape: (usize, usize)) -> GridSpec {
-    GridSpec { origin: [origin.0, origin.1], dx, ny: shape.0, nx: shape.1 }
+    GridSpec {
+        origin: [origin.0, origin.1],
+        dx,
+        ny: shape.0,
+        nx: shape.1,
+    }
 }
 
 /// φ_i at every particle. `radius` is a float or, as `radius_array`, one value per particle.
@@ -67,7 +75,9 @@ pub fn zhu_bridson_grid<'py>(
             ls::zhu_bridson_grid(&pts, r, r_big, g)
         })
     })?;
-    Ok(numpy::ndarray::Array2::from_shape_vec(shape, out).expect("shape checked").into_pyarray(py))
+    Ok(numpy::ndarray::Array2::from_shape_vec(shape, out)
+        .expect("shape checked")
+        .into_pyarray(py))
 }
 
 #[pyfunction]
@@ -97,7 +107,9 @@ pub fn reconstruct_grid<'py>(
     };
     let g = grid(origin, dx, shape);
     let out = py.detach(|| guard(|| ls::reconstruct_grid(&pts, &phi, r_big, g, offset, method)))?;
-    Ok(numpy::ndarray::Array2::from_shape_vec(shape, out).expect("shape checked").into_pyarray(py))
+    Ok(numpy::ndarray::Array2::from_shape_vec(shape, out)
+        .expect("shape checked")
+        .into_pyarray(py))
 }
 
 /// Isolines of a (ny, nx) field as a list of (K, 2) arrays.
@@ -120,7 +132,39 @@ pub fn isolines<'py>(
         .map(|l| {
             let k = l.len();
             let flat: Vec<f64> = l.into_iter().flatten().collect();
-            numpy::ndarray::Array2::from_shape_vec((k, 2), flat).expect("k x 2").into_pyarray(py)
+            numpy::ndarray::Array2::from_shape_vec((k, 2), flat)
+                .expect("k x 2")
+                .into_pyarray(py)
         })
         .collect())
+}
+
+/// Narrow-band field (DESIGN §7): exact within `band` of the particles with `near`, `±R`
+/// elsewhere. `values` are per-particle (−r for Zhu–Bridson, φ̂ for M), `offset` is added.
+/// Returns `(field, band_nodes, probes, gated)`.
+#[pyfunction]
+#[pyo3(signature = (positions, values, near, r_big, band, origin, dx, shape, offset=0.0))]
+pub fn narrowband_grid<'py>(
+    py: Python<'py>,
+    positions: PyReadonlyArray2<'py, f64>,
+    values: PyReadonlyArray1<'py, f64>,
+    near: PyReadonlyArray1<'py, bool>,
+    r_big: f64,
+    band: f64,
+    origin: (f64, f64),
+    dx: f64,
+    shape: (usize, usize),
+    offset: f64,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, usize, usize, usize)> {
+    let pts = points(&positions)?;
+    let values = values.as_array().to_vec();
+    let near = near.as_array().to_vec();
+    let g = grid(origin, dx, shape);
+    let nb = py.detach(|| {
+        guard(|| isotrack_core::narrowband::narrowband_grid(&pts, &values, &near, r_big, band, g, offset))
+    })?;
+    let field = numpy::ndarray::Array2::from_shape_vec(shape, nb.field)
+        .expect("shape checked")
+        .into_pyarray(py);
+    Ok((field, nb.band_nodes, nb.probes, nb.gated))
 }

@@ -30,7 +30,9 @@ pub(crate) fn guard<T>(f: impl FnOnce() -> isotrack_core::Result<T>) -> PyResult
                 .cloned()
                 .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
                 .unwrap_or_else(|| "unknown panic".into());
-            Err(PyRuntimeError::new_err(format!("internal error in isotrack core: {msg}")))
+            Err(PyRuntimeError::new_err(format!(
+                "internal error in isotrack core: {msg}"
+            )))
         }
     }
 }
@@ -46,6 +48,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(levelset::zhu_bridson_grid, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::reconstruct_grid, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::isolines, m)?)?;
+    m.add_function(wrap_pyfunction!(levelset::narrowband_grid, m)?)?;
     m.add_function(wrap_pyfunction!(sph::_panic_for_tests, m)?)?;
     Ok(())
 }

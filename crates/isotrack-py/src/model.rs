@@ -22,7 +22,11 @@ impl Model {
     }
 
     /// φ̂ (metres, without the offset c) for raw features `(N, n_features)` float32.
-    fn predict<'py>(&self, py: Python<'py>, features: PyReadonlyArray2<'py, f32>) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    fn predict<'py>(
+        &self,
+        py: Python<'py>,
+        features: PyReadonlyArray2<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
         let a = features.as_array();
         let k = self.inner.n_features();
         if a.ncols() != k {

@@ -19,14 +19,23 @@ pub struct Simulation {
 /// A read-only numpy view of `len` elements (`cols` per row) at `ptr`, kept alive by `owner`.
 ///
 /// Safety: `ptr` points into a buffer owned by `owner` whose length never changes.
-unsafe fn view2<'py, T: numpy::Element>(owner: &Bound<'py, Simulation>, ptr: *const T, rows: usize, cols: usize) -> PyResult<Bound<'py, PyAny>> {
+unsafe fn view2<'py, T: numpy::Element>(
+    owner: &Bound<'py, Simulation>,
+    ptr: *const T,
+    rows: usize,
+    cols: usize,
+) -> PyResult<Bound<'py, PyAny>> {
     let v = ArrayView2::from_shape_ptr((rows, cols), ptr);
     let a = PyArray2::borrow_from_array(&v, owner.clone().into_any());
     a.call_method1("setflags", (false,))?;
     Ok(a.into_any())
 }
 
-unsafe fn view1<'py, T: numpy::Element>(owner: &Bound<'py, Simulation>, ptr: *const T, rows: usize) -> PyResult<Bound<'py, PyAny>> {
+unsafe fn view1<'py, T: numpy::Element>(
+    owner: &Bound<'py, Simulation>,
+    ptr: *const T,
+    rows: usize,
+) -> PyResult<Bound<'py, PyAny>> {
     let v = ArrayView1::from_shape_ptr(rows, ptr);
     let a = PyArray1::borrow_from_array(&v, owner.clone().into_any());
     a.call_method1("setflags", (false,))?;
@@ -88,7 +97,13 @@ impl Simulation {
     }
 
     /// Replace positions and velocities ((N, 2) float32, id order), time (s) and frame index.
-    fn set_state(&mut self, positions: PyReadonlyArray2<'_, f32>, velocities: PyReadonlyArray2<'_, f32>, time: f64, frame: u64) -> PyResult<()> {
+    fn set_state(
+        &mut self,
+        positions: PyReadonlyArray2<'_, f32>,
+        velocities: PyReadonlyArray2<'_, f32>,
+        time: f64,
+        frame: u64,
+    ) -> PyResult<()> {
         let conv = |a: &PyReadonlyArray2<'_, f32>, what: &str| -> PyResult<Vec<[f32; 2]>> {
             let v = a.as_array();
             if v.ncols() != 2 {
@@ -104,42 +119,60 @@ impl Simulation {
     /// Positions, (N, 2) float32, metres (a read-only view, updated in place).
     #[getter]
     fn positions<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
-        let (ptr, n) = { let s = slf.borrow(); (s.sim.x_by_id.as_ptr() as *const f32, s.sim.len()) };
+        let (ptr, n) = {
+            let s = slf.borrow();
+            (s.sim.x_by_id.as_ptr() as *const f32, s.sim.len())
+        };
         unsafe { view2(slf, ptr, n, 2) }
     }
 
     /// Velocities, (N, 2) float32, m/s.
     #[getter]
     fn velocities<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
-        let (ptr, n) = { let s = slf.borrow(); (s.sim.v_by_id.as_ptr() as *const f32, s.sim.len()) };
+        let (ptr, n) = {
+            let s = slf.borrow();
+            (s.sim.v_by_id.as_ptr() as *const f32, s.sim.len())
+        };
         unsafe { view2(slf, ptr, n, 2) }
     }
 
     /// Density ρ, (N,) float32, kg/m² (2D).
     #[getter]
     fn density<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
-        let (ptr, n) = { let s = slf.borrow(); (s.sim.rho_by_id.as_ptr(), s.sim.len()) };
+        let (ptr, n) = {
+            let s = slf.borrow();
+            (s.sim.rho_by_id.as_ptr(), s.sim.len())
+        };
         unsafe { view1(slf, ptr, n) }
     }
 
     /// Pressure p = max(0, k(ρ − ρ0)), (N,) float32, Pa (N/m in 2D).
     #[getter]
     fn pressure<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
-        let (ptr, n) = { let s = slf.borrow(); (s.sim.p_by_id.as_ptr(), s.sim.len()) };
+        let (ptr, n) = {
+            let s = slf.borrow();
+            (s.sim.p_by_id.as_ptr(), s.sim.len())
+        };
         unsafe { view1(slf, ptr, n) }
     }
 
     /// Neighbour count N (other fluid particles within h), (N,) int32.
     #[getter]
     fn neighbors<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
-        let (ptr, n) = { let s = slf.borrow(); (s.sim.n_by_id.as_ptr(), s.sim.len()) };
+        let (ptr, n) = {
+            let s = slf.borrow();
+            (s.sim.n_by_id.as_ptr(), s.sim.len())
+        };
         unsafe { view1(slf, ptr, n) }
     }
 
     /// 1 for particles pushed by the mouse drag in the last step, (N,) uint8.
     #[getter]
     fn active<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
-        let (ptr, n) = { let s = slf.borrow(); (s.sim.active_by_id.as_ptr(), s.sim.len()) };
+        let (ptr, n) = {
+            let s = slf.borrow();
+            (s.sim.active_by_id.as_ptr(), s.sim.len())
+        };
         unsafe { view1(slf, ptr, n) }
     }
 
@@ -148,7 +181,9 @@ impl Simulation {
     fn boundary_positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
         let b = self.sim.boundary_positions();
         let flat: Vec<f32> = b.iter().flatten().copied().collect();
-        numpy::ndarray::Array2::from_shape_vec((b.len(), 2), flat).unwrap().into_pyarray(py)
+        numpy::ndarray::Array2::from_shape_vec((b.len(), 2), flat)
+            .unwrap()
+            .into_pyarray(py)
     }
 
     /// Obstacle polygons, each (K, 2) float64.
@@ -159,7 +194,9 @@ impl Simulation {
             .iter()
             .map(|o| {
                 let flat: Vec<f64> = o.vertices.iter().flatten().copied().collect();
-                numpy::ndarray::Array2::from_shape_vec((o.vertices.len(), 2), flat).unwrap().into_pyarray(py)
+                numpy::ndarray::Array2::from_shape_vec((o.vertices.len(), 2), flat)
+                    .unwrap()
+                    .into_pyarray(py)
             })
             .collect()
     }
@@ -220,7 +257,10 @@ impl Simulation {
         d.set_item("mu", p.mu)?;
         d.set_item("gravity", (p.gravity[0], p.gravity[1]))?;
         d.set_item("frame_dt", p.frame_dt)?;
-        d.set_item("domain", (p.domain_min[0], p.domain_min[1], p.domain_max[0], p.domain_max[1]))?;
+        d.set_item(
+            "domain",
+            (p.domain_min[0], p.domain_min[1], p.domain_max[0], p.domain_max[1]),
+        )?;
         d.set_item("open", p.open)?;
         d.set_item("drag_speed_cap", p.drag_speed_cap)?;
         d.set_item("last_dt", self.sim.last_dt)?;

@@ -1,0 +1,637 @@
+# ruff: noqa: B023 -- every closure in a loop here is timed and discarded within its iteration.
+"""`isotrack bench`: throughput of every hot path, each beside its baseline, in one process.
+
+Sections (JSON keys): ``machine``; ``sph`` (particle-steps/s of the dam break at ~N
+particles); ``zb_particles`` and ``zb_grid`` (isotrack vs the numpy/scipy reference of
+``isotrack.reference``, grid dx = d/2); ``inference`` (the proposed 5-64-32-1 model: Rust vs
+PyTorch CPU vs ONNX Runtime, 1 and 2 threads — each thread count runs in its own worker
+subprocess, because rayon's global pool size is fixed per process by ``RAYON_NUM_THREADS``;
+torch and ONNX Runtime get the same count); ``reconstruction`` (learned M on the grid and
+marching squares); ``frame`` (one displayed frame: the simulation steps of one frame plus
+the ground-truth vs the learned isolines); ``narrowband`` (full grid vs narrow band gated by
+learned φ̂, neighbour count, density: band size, time, isoline Hausdorff distance);
+``model_load`` (file → first prediction: proposed native vs LSTM in torch vs ONNX Runtime).
+
+Times are medians over ``--repeats`` samples; a sample repeats a call until it lasts a few
+milliseconds. Without ``--model`` a proposed model is fitted for a few seconds on the
+``train`` scene (so φ̂ is realistic for gating and learned isolines).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_SIZES = (1500, 10_000, 100_000, 1_000_000)
+QUICK_SIZES = (300, 1500)
+#: The numpy/scipy reference grid is run up to this many particles (1M takes minutes).
+REFERENCE_MAX = 200_000
+
+
+# --- helpers ----------------------------------------------------------------------------
+
+
+def machine_info() -> dict:
+    """CPU model, core counts, SIMD level, library versions."""
+    model, flags = platform.processor() or "unknown", set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name") and model in ("unknown", "", "x86_64"):
+                model = line.split(":", 1)[1].strip()
+            elif line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    simd = [f for f in ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512vl") if f in flags]
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count() or 1
+    info = {
+        "cpu": model,
+        "cores_logical": os.cpu_count(),
+        "cores_usable": usable,
+        "simd": simd,
+        "simd_level": "avx512" if "avx512f" in flags else "avx2+fma" if "avx2" in flags else "sse",
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+        "rayon_threads": os.environ.get("RAYON_NUM_THREADS", "all cores"),
+    }
+    from . import __version__
+
+    info["isotrack"] = __version__
+    for mod in ("scipy", "torch", "onnxruntime"):
+        try:
+            info[mod] = __import__(mod).__version__
+        except ImportError:
+            info[mod] = None
+    return info
+
+
+def timeit(fn, repeats: int, min_sample: float = 0.004) -> float:
+    """Median seconds per call of ``fn()`` over ``repeats`` samples of ≥ ``min_sample`` s."""
+    fn()  # warm
+    t0 = time.perf_counter()
+    fn()
+    one = max(time.perf_counter() - t0, 1e-7)
+    inner = max(1, int(min_sample / one))
+    samples = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        samples.append((time.perf_counter() - t0) / inner)
+    return float(np.median(samples))
+
+
+def dam_break(n: int, seed: int = 0):
+    """A dam-break simulation with about ``n`` particles (by the spacing override)."""
+    from . import Simulation
+
+    base = Simulation.from_scene("dam_break")
+    d = base.params["d"] * np.sqrt(len(base) / float(n))
+    return Simulation.from_scene("dam_break", spacing=d, seed=seed)
+
+
+#: Above this many particles a section advances a fixed number of steps instead of whole
+#: frames (steps per frame grow like 1/d: about 2400 at 1M particles).
+FRAME_MAX = 20_000
+
+
+def advance(sim, frames: int, steps: int = 20) -> None:
+    """Move a simulation on: ``frames`` frames when small, else ``steps`` time steps."""
+    if len(sim) <= FRAME_MAX:
+        sim.step_frame(frames)
+    else:
+        for _ in range(steps):
+            sim.step()
+
+
+def domain_grid(params: dict, factor: float = 0.5) -> tuple[tuple[float, float], float, tuple]:
+    """The node grid covering the domain at dx = factor·d: (origin, dx, (ny, nx))."""
+    x0, y0, x1, y1 = params["domain"]
+    dx = factor * params["d"]
+    nx = int(round((x1 - x0) / dx)) + 1
+    ny = int(round((y1 - y0) / dx)) + 1
+    return (x0, y0), dx, (ny, nx)
+
+
+def hausdorff(a: list, b: list) -> float:
+    """Symmetric Hausdorff distance between two sets of polylines (their vertices), metres."""
+    from scipy.spatial import cKDTree
+
+    va = np.concatenate(a) if a else np.zeros((0, 2))
+    vb = np.concatenate(b) if b else np.zeros((0, 2))
+    if len(va) == 0 and len(vb) == 0:
+        return 0.0
+    if len(va) == 0 or len(vb) == 0:
+        return float("inf")
+    return float(max(cKDTree(vb).query(va)[0].max(), cKDTree(va).query(vb)[0].max()))
+
+
+def fit_quick_model(path: Path, steps: int = 1500, frames: int = 60, seed: int = 0) -> Path:
+    """Fit the proposed 5-64-32-1 model for a few seconds on the ``train`` scene."""
+    import torch
+
+    from . import Simulation
+    from .modelfile import save_model
+    from .models import build, model_tensors
+
+    sim = Simulation.from_scene("train", seed=seed)
+    X, y = [], []
+    for _ in range(frames):
+        X.append(sim.features())
+        y.append(sim.phi())
+        sim.step_frame()
+    X = np.concatenate(X).astype(np.float64)
+    y = np.concatenate(y)
+    mean, std = X.mean(0), X.std(0) + 1e-12
+    tm, ts = float(y.mean()), float(y.std() + 1e-12)
+    torch.manual_seed(seed)
+    model = build("proposed", 5)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    Xt = torch.from_numpy(((X - mean) / std).astype(np.float32))
+    yt = torch.from_numpy(((y - tm) / ts).astype(np.float32))[:, None]
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        idx = torch.randint(0, len(Xt), (1024,), generator=gen)
+        opt.zero_grad()
+        loss = torch.nn.functional.mse_loss(model(Xt[idx]), yt[idx])
+        loss.backward()
+        opt.step()
+    d = sim.params["d"]
+    return save_model(
+        path, "proposed", model_tensors(model), layers=[5, 64, 32, 1], activation="leaky_relu",
+        negative_slope=0.01, features=["x", "y", "p", "rho", "N"], feature_mean=mean,
+        feature_std=std, target_mean=tm, target_std=ts, offset_c=-0.25 * d,
+        training={"source": "isotrack bench quick fit", "steps": steps, "frames": frames},
+    )
+
+
+# --- sections ---------------------------------------------------------------------------
+
+
+def bench_sph(sizes, repeats: int) -> list[dict]:
+    rows = []
+    for n in sizes:
+        sim = dam_break(n)
+        for _ in range(3):
+            sim.step()
+        t = timeit(sim.step, repeats, min_sample=0.02)
+        rows.append({"n": len(sim), "step_s": t, "particle_steps_per_s": len(sim) / t})
+    return rows
+
+
+def bench_zb(sizes, repeats: int, ref_max: int) -> tuple[list[dict], list[dict]]:
+    import isotrack
+
+    from . import reference as ref
+
+    parts, grids = [], []
+    for n in sizes:
+        sim = dam_break(n)
+        advance(sim, 2)
+        p = sim.params
+        pos = np.array(sim.positions, dtype=np.float64)
+        origin, dx, shape = domain_grid(p)
+        r, R = p["radius"], p["R"]
+        row_p = {"n": len(pos), "isotrack_s": timeit(
+            lambda: isotrack.zhu_bridson_particles(pos, r, R), repeats)}
+        row_g = {"n": len(pos), "nodes": shape[0] * shape[1], "dx_over_d": 0.5,
+                 "isotrack_s": timeit(
+                     lambda: isotrack.zhu_bridson_grid(pos, r, R, origin, dx, shape), repeats)}
+        if len(pos) <= ref_max:
+            rr = max(1, min(repeats, 3 if len(pos) > 20_000 else repeats))
+            row_p["reference_s"] = timeit(lambda: ref.zhu_bridson_particles(pos, r, R), rr)
+            row_g["reference_s"] = timeit(
+                lambda: ref.zhu_bridson_grid(pos, r, R, origin, dx, shape), rr, min_sample=0)
+            for row in (row_p, row_g):
+                row["speedup"] = row["reference_s"] / row["isotrack_s"]
+        parts.append(row_p)
+        grids.append(row_g)
+    return parts, grids
+
+
+def _inference_worker(spec: dict) -> dict:
+    """Runs in a subprocess with RAYON_NUM_THREADS = threads: Rust vs torch vs ORT."""
+    import onnxruntime as ort
+    import torch
+
+    import isotrack
+
+    from .models import model_from_file
+
+    threads, repeats = int(spec["threads"]), int(spec["repeats"])
+    torch.set_num_threads(threads)
+    native = isotrack.load_model(spec["model"])
+    tmodel, meta = model_from_file(spec["model"])
+    mean = torch.tensor(meta["feature_mean"], dtype=torch.float32)
+    std = torch.tensor(meta["feature_std"], dtype=torch.float32)
+    tmean, tstd = float(meta["target_mean"]), float(meta["target_std"])
+
+    def torch_predict(X):
+        with torch.inference_mode():
+            return (tmodel((torch.from_numpy(X) - mean) / std) * tstd + tmean).numpy()
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    sess = ort.InferenceSession(spec["onnx"], so, providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(0)
+    out = []
+    for n in spec["batches"]:
+        X = (rng.standard_normal((n, 5)) * np.asarray(meta["feature_std"])
+             + np.asarray(meta["feature_mean"])).astype(np.float32)
+        a = native.predict(X)
+        b = torch_predict(X)[:, 0]
+        c = sess.run(None, {"features": X})[0][:, 0]
+        row = {"rows": n, "threads": threads,
+               "max_abs_diff_torch_m": float(np.abs(a - b).max()),
+               "max_abs_diff_onnx_m": float(np.abs(a - c).max())}
+        for name, fn in (("rust", lambda: native.predict(X)), ("torch", lambda: torch_predict(X)),
+                         ("onnxruntime", lambda: sess.run(None, {"features": X}))):
+            t = timeit(fn, repeats)
+            row[f"{name}_s"] = t
+            row[f"{name}_rows_per_s"] = n / t
+        row["rust_vs_onnx"] = row["onnxruntime_s"] / row["rust_s"]
+        row["rust_vs_torch"] = row["torch_s"] / row["rust_s"]
+        out.append(row)
+    return {"rows": out}
+
+
+def bench_inference(model: Path, onnx_path: Path, batches, repeats: int, threads=(1, 2)) -> list:
+    rows = []
+    for t in threads:
+        env = dict(os.environ, RAYON_NUM_THREADS=str(t), OMP_NUM_THREADS=str(t),
+                   MKL_NUM_THREADS=str(t), OPENBLAS_NUM_THREADS=str(t))
+        spec = {"threads": t, "repeats": repeats, "model": str(model), "onnx": str(onnx_path),
+                "batches": list(batches)}
+        r = subprocess.run([sys.executable, "-m", "isotrack.bench", "--worker", json.dumps(spec)],
+                           env=env, capture_output=True, text=True, check=False)
+        if r.returncode != 0:
+            raise RuntimeError(f"inference worker ({t} threads) failed: {r.stderr.strip()[-500:]}")
+        rows.extend(json.loads(r.stdout.strip().splitlines()[-1])["rows"])
+    return rows
+
+
+def bench_reconstruction_and_frame(model_path: Path, sizes, repeats: int, ref_max: int):
+    import isotrack
+
+    from . import reference as ref
+
+    model = isotrack.load_model(model_path)
+    recon, frames = [], []
+    for n in sizes:
+        sim = dam_break(n)
+        advance(sim, 2)
+        p = sim.params
+        pos = np.array(sim.positions, dtype=np.float64)
+        origin, dx, shape = domain_grid(p)
+        R, c = p["R"], model.offset_c
+        phi_hat = model.predict(sim).astype(np.float64)
+        field = isotrack.reconstruct_grid(pos, phi_hat, p["radius"], R, origin, dx, shape, c)
+        row = {"n": len(pos), "nodes": shape[0] * shape[1],
+               "predict_s": timeit(lambda: model.predict(sim), repeats),
+               "reconstruct_s": timeit(lambda: isotrack.reconstruct_grid(
+                   pos, phi_hat, p["radius"], R, origin, dx, shape, c), repeats),
+               "isolines_s": timeit(lambda: isotrack.isolines(field, origin, dx), repeats)}
+        if len(pos) <= ref_max:
+            row["reference_reconstruct_s"] = timeit(lambda: ref.centroid_field(
+                ref.grid_nodes(origin, dx, shape), pos, phi_hat + c, R), 1, min_sample=0)
+            row["reconstruct_speedup"] = row["reference_reconstruct_s"] / row["reconstruct_s"]
+        recon.append(row)
+        if len(pos) > FRAME_MAX:
+            continue
+        # One displayed frame: the steps of one frame, then the isolines (truth vs learned).
+        fr = {"n": len(pos), "steps_per_frame": 0}
+        s0 = sim.steps
+        sim.step_frame()
+        fr["steps_per_frame"] = int(sim.steps - s0)
+        fr["sim_frame_s"] = timeit(sim.step_frame, repeats, min_sample=0)
+
+        def truth():
+            q = sim.positions
+            return isotrack.isolines(
+                isotrack.zhu_bridson_grid(q, p["radius"], R, origin, dx, shape), origin, dx)
+
+        def learned():
+            f = isotrack.reconstruct_grid(sim.positions, model.predict(sim).astype(np.float64),
+                                          p["radius"], R, origin, dx, shape, c)
+            return isotrack.isolines(f, origin, dx)
+
+        fr["truth_isolines_s"] = timeit(truth, repeats)
+        fr["learned_isolines_s"] = timeit(learned, repeats)
+        fr["truth_frame_s"] = fr["sim_frame_s"] + fr["truth_isolines_s"]
+        fr["learned_frame_s"] = fr["sim_frame_s"] + fr["learned_isolines_s"]
+        frames.append(fr)
+    return recon, frames
+
+
+def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
+    import isotrack
+
+    from .narrowband import narrowband_grid, surface_gate
+
+    model = isotrack.load_model(model_path)
+    rows = []
+    for n in sizes:
+        sim = dam_break(n)
+        # 5 frames (a moving front) up to FRAME_MAX particles, 20 steps (the column) beyond.
+        advance(sim, 5)
+        p = sim.params
+        d, R, r = p["d"], p["R"], p["radius"]
+        pos = np.array(sim.positions, dtype=np.float64)
+        origin, dx, shape = domain_grid(p)
+        full = isotrack.zhu_bridson_grid(pos, r, R, origin, dx, shape)
+        lines = isotrack.isolines(full, origin, dx)
+        t_full = timeit(lambda: isotrack.zhu_bridson_grid(pos, r, R, origin, dx, shape), repeats)
+        t_iso = timeit(lambda: isotrack.isolines(full, origin, dx), repeats)
+        N = np.array(sim.neighbors)
+        rho = np.array(sim.density, dtype=np.float64)
+        phi_hat = model.predict(sim).astype(np.float64)
+        gates = {
+            "learned_phi": lambda: surface_gate("phi", phi=model.predict(sim), neighbors=N, d=d),
+            # A perfect model's gate: the ground-truth φ_i (the quick-fit model predicts metres
+            # at the training resolution, so its φ̂ is off scale at other spacings).
+            "exact_phi": lambda: surface_gate("phi", phi=isotrack.zhu_bridson_particles(
+                pos, r, R), neighbors=N, d=d),
+            "neighbors": lambda: surface_gate("neighbors", neighbors=N),
+            "density": lambda: surface_gate("density", density=rho, rho0=p["rho0"]),
+            "density_0.99": lambda: surface_gate("density", density=rho, rho0=p["rho0"],
+                                                 threshold=0.99),
+        }
+        row = {"n": len(pos), "nodes": shape[0] * shape[1], "full_grid_s": t_full,
+               "isolines_full_s": t_iso, "gates": {}}
+        for name, gate_fn in gates.items():
+            near = gate_fn()
+            f, info = narrowband_grid(pos, near, R, origin, dx, shape, radius=r)
+            nb_lines = isotrack.isolines(f, origin, dx)
+            t_gate = timeit(gate_fn, repeats)
+            t_nb = timeit(lambda near=near: narrowband_grid(
+                pos, near, R, origin, dx, shape, radius=r), repeats)
+            g = {"gated": info["gated"], "gated_frac": info["gated"] / len(pos),
+                 "band_nodes": info["band_nodes"], "band_frac": info["band_nodes"] / info["nodes"],
+                 "probes": info["probes"], "gate_s": t_gate, "narrowband_s": t_nb,
+                 "speedup_vs_full": t_full / t_nb,
+                 "hausdorff_d": hausdorff(lines, nb_lines) / d,
+                 "sign_mismatch_nodes": int(((f < 0) != (full < 0)).sum())}
+            if name == "learned_phi":
+                fl = isotrack.reconstruct_grid(pos, phi_hat, r, R, origin, dx, shape,
+                                               model.offset_c)
+                fm, _ = narrowband_grid(pos, near, R, origin, dx, shape, values=phi_hat,
+                                        offset=model.offset_c)
+                g["learned_M_hausdorff_d"] = hausdorff(
+                    isotrack.isolines(fl, origin, dx), isotrack.isolines(fm, origin, dx)) / d
+            row["gates"][name] = g
+        rows.append(row)
+    return rows
+
+
+def bench_model_load(model_path: Path, onnx_path: Path, tmp: Path, repeats: int) -> dict:
+    import onnxruntime as ort
+    import torch
+
+    import isotrack
+
+    from .modelfile import save_model
+    from .models import build, model_from_file, model_tensors
+
+    torch.set_num_threads(1)
+    X = np.zeros((1, 5), np.float32) + 1.0
+    lstm = build("lstm", 5, hidden_size=1000)
+    lstm_path = save_model(
+        tmp / "lstm.safetensors", "lstm", model_tensors(lstm), layers=[6, 1000, 1],
+        activation="none", negative_slope=0.01, features=["x", "y", "p", "rho", "N"],
+        feature_mean=[0.0] * 5, feature_std=[1.0] * 5, target_mean=0.0, target_std=1.0,
+        offset_c=0.0, training={"source": "isotrack bench (untrained, for load time)"},
+        hidden_size=1000, window=lstm.window,
+    )
+    xw = torch.zeros((1, lstm.window, 6))
+
+    def load_native():
+        return isotrack.load_model(model_path).predict(X)
+
+    def load_lstm():
+        m, _ = model_from_file(lstm_path)
+        with torch.inference_mode():
+            return m(xw)
+
+    def load_onnx():
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        s = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
+        return s.run(None, {"features": X})
+
+    out = {"file_bytes": {"proposed": model_path.stat().st_size,
+                          "lstm": lstm_path.stat().st_size, "onnx": onnx_path.stat().st_size}}
+    for name, fn in (("proposed_native", load_native), ("lstm_torch", load_lstm),
+                     ("onnxruntime", load_onnx)):
+        out[f"{name}_s"] = timeit(fn, repeats, min_sample=0)
+    out["lstm_vs_native"] = out["lstm_torch_s"] / out["proposed_native_s"]
+    out["onnx_vs_native"] = out["onnxruntime_s"] / out["proposed_native_s"]
+    return out
+
+
+# --- driver -----------------------------------------------------------------------------
+
+
+def run_bench(sizes=DEFAULT_SIZES, repeats: int = 5, quick: bool = False, model=None,
+              out: Path | None = None, ref_max: int = REFERENCE_MAX, log=print) -> dict:
+    """Run every section; return (and write to ``out``) the results dict."""
+    from .onnx_export import export_onnx
+
+    sizes = list(QUICK_SIZES if quick and sizes is None else sizes or DEFAULT_SIZES)
+    repeats = 1 if quick else repeats
+    res = {"machine": machine_info(), "sizes": sizes, "repeats": repeats, "quick": quick}
+    with tempfile.TemporaryDirectory(prefix="isotrack-bench-") as tmpd:
+        tmp = Path(tmpd)
+        t0 = time.perf_counter()
+        if model is None:
+            model = fit_quick_model(tmp / "proposed.safetensors", steps=100 if quick else 1500,
+                                    frames=5 if quick else 60)
+            res["model"] = "quick fit on the train scene"
+        else:
+            res["model"] = str(model)
+        model = Path(model)
+        onnx_path = export_onnx(model, tmp / "proposed.onnx")
+        sections = (
+            ("sph", lambda: bench_sph(sizes, repeats)),
+            ("zb", lambda: bench_zb(sizes, repeats, ref_max)),
+            ("inference", lambda: bench_inference(model, onnx_path, sizes, repeats)),
+            ("reconstruction", lambda: bench_reconstruction_and_frame(
+                model, sizes, repeats, ref_max)),
+            ("narrowband", lambda: bench_narrowband(model, sizes, repeats)),
+            ("model_load", lambda: bench_model_load(model, onnx_path, tmp, max(3, repeats))),
+        )
+        for name, fn in sections:
+            log(f"bench: {name} ...")
+            r = fn()
+            if name == "zb":
+                res["zb_particles"], res["zb_grid"] = r
+            elif name == "reconstruction":
+                res["reconstruction"], res["frame"] = r
+            else:
+                res[name] = r
+        res["elapsed_s"] = time.perf_counter() - t0
+    res["targets"] = targets(res)
+    if out is not None:
+        Path(out).write_text(json.dumps(res, indent=1, allow_nan=True))
+    return res
+
+
+def _at(rows, n, key="n"):
+    """The row whose size is closest to n."""
+    return min(rows, key=lambda r: abs(r[key] - n)) if rows else None
+
+
+def targets(res: dict) -> list[dict]:
+    """The issue's targets, each with its measured value and whether it was hit."""
+    out = []
+
+    def add(name, value, goal, hit):
+        out.append({"target": name, "value": value, "goal": goal, "hit": bool(hit)})
+
+    inf = res["inference"]
+    big1 = [r for r in inf if r["threads"] == 1 and r["rows"] >= 10_000]
+    if big1:
+        v = min(r["rust_vs_onnx"] for r in big1)
+        add("Rust MLP >= ONNX Runtime, >= 10k rows, 1 thread (min ratio)", v, ">= 1", v >= 1)
+    r15 = [r for r in inf if r["rows"] == 1500]
+    if r15:
+        v = min(r["rust_vs_torch"] for r in r15)
+        add("Rust MLP >= 3x PyTorch at 1.5k rows (min over threads)", v, ">= 3", v >= 3)
+    g = _at([r for r in res["zb_grid"] if "speedup" in r], 100_000)
+    if g:
+        add(f"ZB grid >= 30x numpy/scipy at {g['n']} particles", g["speedup"], ">= 30",
+            g["speedup"] >= 30)
+    s = _at(res["sph"], 100_000)
+    if s:
+        add(f"SPH >= 5M particle-steps/s at {s['n']}", s["particle_steps_per_s"], ">= 5e6",
+            s["particle_steps_per_s"] >= 5e6)
+    nb = _at(res["narrowband"], 1_000_000)
+    if nb:
+        v = max(g["speedup_vs_full"] for g in nb["gates"].values() if g["hausdorff_d"] <= 0.05)
+        add(f"narrow band >= 10x full grid at {nb['n']} particles (exact gates)", v, ">= 10",
+            v >= 10)
+    fr = _at(res["frame"], 1500)
+    if fr:
+        add(f"learned isolines of one displayed frame (ms), {fr['n']} particles",
+            fr["learned_isolines_s"] * 1e3, "< 2 ms", fr["learned_isolines_s"] < 2e-3)
+        add(f"one displayed frame incl. its {fr['steps_per_frame']} SPH steps (ms), "
+            f"{fr['n']} particles", fr["learned_frame_s"] * 1e3, "< 2 ms",
+            fr["learned_frame_s"] < 2e-3)
+    return out
+
+
+def _fmt(x, unit=""):
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        if unit == "ms":
+            return f"{x * 1e3:.3g} ms"
+        if abs(x) >= 1e5:
+            return f"{x:.3g}"
+        return f"{x:.3g}"
+    return str(x)
+
+
+def markdown(res: dict) -> str:
+    """The results as Markdown tables."""
+    m = res["machine"]
+    L = [f"**Machine:** {m['cpu']}, {m['cores_usable']} usable cores, SIMD {m['simd_level']} "
+         f"({' '.join(m['simd'])}); isotrack {m['isotrack']}, repeats {res['repeats']}.", ""]
+    L += ["| SPH (dam break) | N | step | particle-steps/s |", "|---|---|---|---|"]
+    L += [f"| | {r['n']} | {_fmt(r['step_s'], 'ms')} | {r['particle_steps_per_s']:.3g} |"
+          for r in res["sph"]]
+    for key, title in (("zb_particles", "ZB φ at particles"), ("zb_grid", "ZB φ on grid d/2")):
+        L += ["", f"| {title} | N | isotrack | numpy/scipy | speedup |", "|---|---|---|---|---|"]
+        L += [f"| | {r['n']} | {_fmt(r['isotrack_s'], 'ms')} | "
+              f"{_fmt(r.get('reference_s'), 'ms')} | {_fmt(r.get('speedup'))} |"
+              for r in res[key]]
+    L += ["", "| Inference (5-64-32-1) | rows | threads | Rust rows/s | PyTorch rows/s | "
+          "ORT rows/s | Rust/ORT | Rust/PyTorch |", "|---|---|---|---|---|---|---|---|"]
+    L += [f"| | {r['rows']} | {r['threads']} | {r['rust_rows_per_s']:.3g} | "
+          f"{r['torch_rows_per_s']:.3g} | {r['onnxruntime_rows_per_s']:.3g} | "
+          f"{r['rust_vs_onnx']:.2f} | {r['rust_vs_torch']:.2f} |" for r in res["inference"]]
+    L += ["", "| Learned M + marching squares | N | nodes | predict | M (grid) | numpy M | "
+          "speedup | isolines |", "|---|---|---|---|---|---|---|---|"]
+    L += [f"| | {r['n']} | {r['nodes']} | {_fmt(r['predict_s'], 'ms')} | "
+          f"{_fmt(r['reconstruct_s'], 'ms')} | {_fmt(r.get('reference_reconstruct_s'), 'ms')} | "
+          f"{_fmt(r.get('reconstruct_speedup'))} | {_fmt(r['isolines_s'], 'ms')} |"
+          for r in res["reconstruction"]]
+    L += ["", "| One displayed frame | N | steps | sim | truth isolines | learned isolines | "
+          "frame (truth) | frame (learned) |", "|---|---|---|---|---|---|---|---|"]
+    L += [f"| | {r['n']} | {r['steps_per_frame']} | {_fmt(r['sim_frame_s'], 'ms')} | "
+          f"{_fmt(r['truth_isolines_s'], 'ms')} | {_fmt(r['learned_isolines_s'], 'ms')} | "
+          f"{_fmt(r['truth_frame_s'], 'ms')} | {_fmt(r['learned_frame_s'], 'ms')} |"
+          for r in res["frame"]]
+    L += ["", "| Narrow band (ZB, d/2) | N | gate | gated | band nodes / grid | gate | band "
+          "grid | full grid | speedup | Hausdorff (d) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in res["narrowband"]:
+        for name, g in r["gates"].items():
+            L.append(f"| | {r['n']} | {name} | {g['gated_frac']:.1%} | "
+                     f"{g['band_nodes']} / {r['nodes']} ({g['band_frac']:.1%}) | "
+                     f"{_fmt(g['gate_s'], 'ms')} | {_fmt(g['narrowband_s'], 'ms')} | "
+                     f"{_fmt(r['full_grid_s'], 'ms')} | {g['speedup_vs_full']:.1f} | "
+                     f"{g['hausdorff_d']:.3g} |")
+    ml = res["model_load"]
+    L += ["", "| Model load → first prediction | proposed (native) | LSTM h=1000 (torch) | "
+          "ONNX Runtime |", "|---|---|---|---|",
+          f"| time | {_fmt(ml['proposed_native_s'], 'ms')} | {_fmt(ml['lstm_torch_s'], 'ms')} | "
+          f"{_fmt(ml['onnxruntime_s'], 'ms')} |",
+          f"| file | {ml['file_bytes']['proposed']} B | {ml['file_bytes']['lstm']} B | "
+          f"{ml['file_bytes']['onnx']} B |"]
+    L += ["", "| Target | measured | goal | |", "|---|---|---|---|"]
+    L += [f"| {t['target']} | {t['value']:.3g} | {t['goal']} | {'hit' if t['hit'] else 'MISS'} |"
+          for t in res["targets"]]
+    return "\n".join(L)
+
+
+def cmd_bench(args) -> int:
+    res = run_bench(sizes=args.sizes, repeats=args.repeats, quick=args.quick, model=args.model,
+                    out=args.out, log=lambda s: print(s, file=sys.stderr))
+    print(markdown(res))
+    if args.out is not None:
+        print(f"\nwrote {args.out}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add `isotrack bench` to the CLI (cli.py's `_EXTRA`)."""
+    from .cli import _int_list, _positive_int
+
+    p = subparsers.add_parser("bench", help="benchmark every hot path beside its baseline")
+    p.add_argument("--sizes", type=_int_list, default=None,
+                   help="particle counts / batch sizes (default 1500,10000,100000,1000000; "
+                        "--quick: 300,1500)")
+    p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    p.add_argument("--repeats", type=_positive_int, default=5, help="samples per median")
+    p.add_argument("--quick", action="store_true", help="tiny sizes, one repeat (for tests)")
+    p.add_argument("--model", type=Path, default=None,
+                   help="proposed model file (default: a few-second fit on the train scene)")
+    p.set_defaults(func=cmd_bench)
+
+
+def _main(argv: list[str]) -> int:
+    if argv[:1] == ["--worker"]:
+        print(json.dumps(_inference_worker(json.loads(argv[1]))))
+        return 0
+    ap = argparse.ArgumentParser(prog="python -m isotrack.bench")
+    sub = ap.add_subparsers(dest="command", required=True)
+    register(sub)
+    return ap.parse_args(["bench", *argv]).func(ap.parse_args(["bench", *argv]))
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1:]))

@@ -1,0 +1,126 @@
+"""Narrow-band isolines (DESIGN §7): evaluate the level set only near the surface.
+
+A per-particle gate marks the particles near the surface; the level set (Zhu–Bridson, or the
+learned reconstruction M) is evaluated exactly at the grid nodes within ``band`` of them,
+bit-identical to the full grid there, and every other node gets only its sign (``-R`` inside
+the fluid, ``+R`` outside; one exact probe per run of such nodes along a row). The isolines
+equal the full-grid ones when every isoline point lies within ``band - dx`` of a gated
+particle. Lengths in metres.
+
+Gates (``surface_gate``): ``"phi"`` — the (learned) per-particle value above a threshold, OR
+few neighbours (a droplet has phi = -r like an interior particle, so phi alone cannot see it);
+``"neighbors"`` — neighbour count N below a threshold; ``"density"`` — rho below a fraction
+of rho0. Defaults were measured on the five test scenes (see ``isotrack bench``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _core
+from ._arrays import float_array, grid_args, length, positions_array
+
+__all__ = ["GATES", "default_band", "narrowband_grid", "surface_gate"]
+
+GATES = ("phi", "neighbors", "density")
+
+#: Default thresholds: phi > PHI_T·d (or N < PHI_N_MIN), N < N_T, rho < RHO_T·rho0.
+PHI_T = -0.41
+PHI_N_MIN = 8
+N_T = 22
+RHO_T = 1.01
+
+
+def default_band(R: float, dx: float) -> float:
+    """Band half-width (metres): R + 2 dx."""
+    return float(R) + 2.0 * float(dx)
+
+
+def surface_gate(
+    kind: str,
+    *,
+    phi=None,
+    neighbors=None,
+    density=None,
+    d: float | None = None,
+    rho0: float = 1000.0,
+    threshold: float | None = None,
+) -> np.ndarray:
+    """A boolean (N,) mask of the particles treated as near the surface.
+
+    ``"phi"``: ``phi > threshold·d`` (default ``PHI_T``; ``phi`` in metres, e.g. the learned
+    φ̂ plus nothing) or, when ``neighbors`` is given, ``N < PHI_N_MIN``; ``"neighbors"``:
+    ``N < threshold`` (default ``N_T``); ``"density"``: ``rho < threshold·rho0`` (default
+    ``RHO_T``).
+    """
+    if kind == "phi":
+        if phi is None or d is None:
+            raise ValueError("the 'phi' gate needs phi and d")
+        t = PHI_T if threshold is None else float(threshold)
+        gate = np.asarray(phi, dtype=np.float64) > t * float(d)
+        if neighbors is not None:
+            gate |= np.asarray(neighbors) < PHI_N_MIN
+        return gate
+    if kind == "neighbors":
+        if neighbors is None:
+            raise ValueError("the 'neighbors' gate needs neighbors")
+        t = N_T if threshold is None else float(threshold)
+        return np.asarray(neighbors) < t
+    if kind == "density":
+        if density is None:
+            raise ValueError("the 'density' gate needs density")
+        t = RHO_T if threshold is None else float(threshold)
+        return np.asarray(density, dtype=np.float64) < t * float(rho0)
+    raise ValueError(f"unknown gate {kind!r}; expected one of {', '.join(GATES)}")
+
+
+def narrowband_grid(
+    positions,
+    near,
+    R,
+    origin,
+    dx,
+    shape,
+    *,
+    values=None,
+    radius=None,
+    offset: float = 0.0,
+    band: float | None = None,
+) -> tuple[np.ndarray, dict]:
+    """Narrow-band level set on the node grid ``(origin, dx, shape)``.
+
+    ``near``: (N,) bool gate; ``values``: per-particle values φ̂ (metres) for the learned
+    reconstruction M (plus ``offset``, the model's c), or ``None`` with ``radius`` for
+    Zhu–Bridson. ``band`` defaults to :func:`default_band`. Returns ``(field, info)`` with
+    field (ny, nx) float64 and info ``{"band_nodes", "probes", "gated", "nodes", "band"}``.
+    """
+    pos = positions_array(positions)
+    n = pos.shape[0]
+    gate = np.asarray(near)
+    if gate.dtype != np.bool_ or gate.shape != (n,):
+        raise ValueError(f"near must be a bool array of shape ({n},), got {gate.dtype} {gate.shape}")
+    if values is None:
+        if radius is None:
+            raise ValueError("give values (learned φ̂) or radius (Zhu–Bridson)")
+        v = np.full(n, -length(radius, "radius", allow_zero=True))
+    else:
+        v = float_array(values, "values", 1)
+        if v.shape[0] != n:
+            raise ValueError(f"values has {v.shape[0]} entries for {n} particles")
+    o, d, s = grid_args(origin, dx, shape)
+    Rv = length(R, "R")
+    b = default_band(Rv, d) if band is None else length(band, "band", allow_zero=True)
+    off = float(offset)
+    if not np.isfinite(off):
+        raise ValueError("offset must be finite")
+    field, band_nodes, probes, gated = _core.narrowband_grid(
+        pos, v, np.ascontiguousarray(gate), Rv, b, o, d, s, off
+    )
+    info = {
+        "band_nodes": int(band_nodes),
+        "probes": int(probes),
+        "gated": int(gated),
+        "nodes": int(s[0] * s[1]),
+        "band": b,
+    }
+    return field, info

@@ -1,0 +1,72 @@
+"""Narrow-band isolines equal the full-grid ones on frames of every test scene (DESIGN §7)."""
+
+from __future__ import annotations
+
+import isotrack
+import numpy as np
+import pytest
+from isotrack.bench import dam_break, domain_grid, hausdorff
+from isotrack.narrowband import narrowband_grid, surface_gate
+from isotrack.scenes import TEST_SCENES
+
+
+@pytest.mark.parametrize("scene", TEST_SCENES)
+def test_narrowband_isolines_equal_full_grid(scene):
+    sim = isotrack.Simulation.from_scene(scene)
+    p = sim.params
+    d, R, r = p["d"], p["R"], p["radius"]
+    origin, dx, shape = domain_grid(p)
+    for frame in (0, 40, 120):
+        while sim.frame < frame:
+            sim.step_frame()
+        pos = np.array(sim.positions, dtype=np.float64)
+        full = isotrack.zhu_bridson_grid(pos, r, R, origin, dx, shape)
+        lines = isotrack.isolines(full, origin, dx)
+        phi = isotrack.zhu_bridson_particles(pos, r, R)
+        gates = {
+            "phi": surface_gate("phi", phi=phi, neighbors=sim.neighbors, d=d),
+            "neighbors": surface_gate("neighbors", neighbors=sim.neighbors),
+        }
+        for name, near in gates.items():
+            f, info = narrowband_grid(pos, near, R, origin, dx, shape, radius=r)
+            h = hausdorff(lines, isotrack.isolines(f, origin, dx))
+            assert h <= 0.05 * d, (scene, frame, name, h / d)
+            assert info["band_nodes"] < info["nodes"]
+        # The learned reconstruction M (values = ground-truth φ, c = −0.25 d) as well.
+        c = -0.25 * d
+        fm = isotrack.reconstruct_grid(pos, phi, r, R, origin, dx, shape, c)
+        nm, _ = narrowband_grid(pos, gates["phi"], R, origin, dx, shape, values=phi, offset=c)
+        h = hausdorff(isotrack.isolines(fm, origin, dx), isotrack.isolines(nm, origin, dx))
+        assert h <= 0.05 * d, (scene, frame, "M", h / d)
+
+
+def test_band_is_a_small_fraction_of_the_grid_at_larger_sizes():
+    fracs = []
+    for n in (1500, 40_000):
+        sim = dam_break(n)
+        sim.step_frame(2)
+        p = sim.params
+        origin, dx, shape = domain_grid(p)
+        pos = np.array(sim.positions, dtype=np.float64)
+        # The φ gate (ground-truth φ standing in for φ̂). The neighbour-count gate is not
+        # used here: on the initial lattice every interior particle has N = 20 < 22.
+        phi = isotrack.zhu_bridson_particles(pos, p["radius"], p["R"])
+        near = surface_gate("phi", phi=phi, neighbors=sim.neighbors, d=p["d"])
+        f, info = narrowband_grid(pos, near, p["R"], origin, dx, shape, radius=p["radius"])
+        full = isotrack.zhu_bridson_grid(pos, p["radius"], p["R"], origin, dx, shape)
+        assert hausdorff(isotrack.isolines(full, origin, dx),
+                         isotrack.isolines(f, origin, dx)) <= 0.05 * p["d"]
+        fracs.append(info["band_nodes"] / info["nodes"])
+    # Jittered interior particles whose φ crosses the threshold add scattered band disks, so
+    # the fraction does not yet fall like 1/√N here (see the bench's narrow-band section).
+    assert max(fracs) < 0.2, fracs
+
+
+def test_inputs_are_validated():
+    pos = np.zeros((3, 2))
+    with pytest.raises(ValueError, match="bool"):
+        narrowband_grid(pos, np.ones(3), 0.02, (0, 0), 0.01, (5, 5), radius=0.005)
+    with pytest.raises(ValueError, match="give values"):
+        narrowband_grid(pos, np.ones(3, bool), 0.02, (0, 0), 0.01, (5, 5))
+    with pytest.raises(ValueError, match="unknown gate"):
+        surface_gate("magic")
