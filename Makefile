@@ -35,8 +35,9 @@ test-rust:
 test-py:
 	$(PY) -m pytest -q
 
-bench: setup ## criterion benchmarks and `isotrack bench`
+bench: setup ## criterion benchmarks and `isotrack bench` (writes bench.json)
 	$(CARGO) bench -p isotrack-core --bench core
+	$(VENV)/bin/isotrack bench --out bench.json
 
 fuzz: ## long fuzz runs: proptest 100k cases per target, then libFuzzer 60 s per target if cargo-fuzz is there
 	PROPTEST_CASES=100000 $(CARGO) test --release -q -p isotrack-core --test proptests -- --nocapture --test-threads 1
