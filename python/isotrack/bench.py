@@ -119,11 +119,11 @@ def advance(sim, frames: int, steps: int = 20) -> None:
 
 def domain_grid(params: dict, factor: float = 0.5) -> tuple[tuple[float, float], float, tuple]:
     """The node grid covering the domain at dx = factor·d: (origin, dx, (ny, nx))."""
-    x0, y0, x1, y1 = params["domain"]
+    from .surface import domain_grid as covering
+
     dx = factor * params["d"]
-    nx = int(round((x1 - x0) / dx)) + 1
-    ny = int(round((y1 - y0) / dx)) + 1
-    return (x0, y0), dx, (ny, nx)
+    origin, shape = covering(params["domain"], dx)
+    return origin, dx, shape
 
 
 def hausdorff(a: list, b: list) -> float:
