@@ -28,7 +28,7 @@ def test_bench_quick_writes_every_section(tmp_path):
     out = tmp_path / "bench.json"
     res = bench.run_bench(sizes=[300, 1500], quick=True, out=out, log=lambda s: None)
     data = json.loads(out.read_text())
-    for key in ("machine", "sph", "zb_particles", "zb_grid", "inference", "reconstruction",
+    for key in ("machine", "sph", "zb_particles", "zb_grid", "contour", "inference", "reconstruction",
                 "frame", "narrowband", "model_load", "targets"):
         assert data[key], key
     assert data["machine"]["cores_usable"] >= 1

@@ -207,19 +207,57 @@ def bench_zb(sizes, repeats: int, ref_max: int) -> tuple[list[dict], list[dict]]
         r, R = p["radius"], p["R"]
         row_p = {"n": len(pos), "isotrack_s": timeit(
             lambda: isotrack.zhu_bridson_particles(pos, r, R), repeats)}
-        row_g = {"n": len(pos), "nodes": shape[0] * shape[1], "dx_over_d": 0.5,
-                 "isotrack_s": timeit(
-                     lambda: isotrack.zhu_bridson_grid(pos, r, R, origin, dx, shape), repeats)}
+        row_gs = []
+        for factor in (0.5, 0.25):
+            origin, dx, shape = domain_grid(p, factor)
+            row_gs.append({"n": len(pos), "nodes": shape[0] * shape[1], "dx_over_d": factor,
+                           "isotrack_s": timeit(lambda: isotrack.zhu_bridson_grid(
+                               pos, r, R, origin, dx, shape), repeats),
+                           "grid": (origin, dx, shape)})
         if len(pos) <= ref_max:
             rr = max(1, min(repeats, 3 if len(pos) > 20_000 else repeats))
             row_p["reference_s"] = timeit(lambda: ref.zhu_bridson_particles(pos, r, R), rr)
-            row_g["reference_s"] = timeit(
-                lambda: ref.zhu_bridson_grid(pos, r, R, origin, dx, shape), rr, min_sample=0)
-            for row in (row_p, row_g):
-                row["speedup"] = row["reference_s"] / row["isotrack_s"]
+            row_p["speedup"] = row_p["reference_s"] / row_p["isotrack_s"]
+            for row_g in row_gs:
+                origin, dx, shape = row_g["grid"]
+                row_g["reference_s"] = timeit(
+                    lambda: ref.zhu_bridson_grid(pos, r, R, origin, dx, shape), rr, min_sample=0)
+                row_g["speedup"] = row_g["reference_s"] / row_g["isotrack_s"]
+        for row_g in row_gs:
+            del row_g["grid"]
         parts.append(row_p)
-        grids.append(row_g)
+        grids.extend(row_gs)
     return parts, grids
+
+
+def bench_contour(sizes, repeats: int) -> list[dict]:
+    """Marching squares on the ZB grid (dx = d/2 and d/4): isotrack vs scikit-image's
+    `find_contours`, the contouring people reach for in Python (skipped when absent)."""
+    import isotrack
+
+    try:
+        from skimage.measure import find_contours
+    except ImportError:
+        find_contours = None
+    rows = []
+    for n in sizes:
+        sim = dam_break(n)
+        advance(sim, 2)
+        p = sim.params
+        for factor in (0.5, 0.25):
+            origin, dx, shape = domain_grid(p, factor)
+            if shape[0] * shape[1] > 60_000_000:
+                continue
+            field = isotrack.zhu_bridson_grid(sim.positions, p["radius"], p["R"], origin, dx,
+                                              shape)
+            row = {"n": len(sim), "nodes": field.size, "dx_over_d": factor,
+                   "isotrack_s": timeit(lambda: isotrack.isolines(field, origin, dx), repeats)}
+            if find_contours is not None:
+                row["reference_s"] = timeit(lambda: find_contours(field, 0.0),
+                                            max(1, min(repeats, 3)))
+                row["speedup"] = row["reference_s"] / row["isotrack_s"]
+            rows.append(row)
+    return rows
 
 
 def _inference_worker(spec: dict) -> dict:
@@ -468,6 +506,7 @@ def run_bench(sizes=DEFAULT_SIZES, repeats: int = 5, quick: bool = False, model=
         sections = (
             ("sph", lambda: bench_sph(sizes, repeats)),
             ("zb", lambda: bench_zb(sizes, repeats, ref_max)),
+            ("contour", lambda: bench_contour(sizes, repeats)),
             ("inference", lambda: bench_inference(model, onnx_path, sizes, repeats)),
             ("reconstruction", lambda: bench_reconstruction_and_frame(
                 model, sizes, repeats, ref_max)),
@@ -511,7 +550,7 @@ def targets(res: dict) -> list[dict]:
     if r15:
         v = min(r["rust_vs_torch"] for r in r15)
         add("Rust MLP >= 3x PyTorch at 1.5k rows (min over threads)", v, ">= 3", v >= 3)
-    g = _at([r for r in res["zb_grid"] if "speedup" in r], 100_000)
+    g = _at([r for r in res["zb_grid"] if "speedup" in r and r["dx_over_d"] == 0.5], 100_000)
     if g:
         add(f"ZB grid >= 30x numpy/scipy at {g['n']} particles", g["speedup"], ">= 30",
             g["speedup"] >= 30)
@@ -554,11 +593,17 @@ def markdown(res: dict) -> str:
     L += ["| SPH (dam break) | N | step | particle-steps/s |", "|---|---|---|---|"]
     L += [f"| | {r['n']} | {_fmt(r['step_s'], 'ms')} | {r['particle_steps_per_s']:.3g} |"
           for r in res["sph"]]
-    for key, title in (("zb_particles", "ZB φ at particles"), ("zb_grid", "ZB φ on grid d/2")):
-        L += ["", f"| {title} | N | isotrack | numpy/scipy | speedup |", "|---|---|---|---|---|"]
-        L += [f"| | {r['n']} | {_fmt(r['isotrack_s'], 'ms')} | "
-              f"{_fmt(r.get('reference_s'), 'ms')} | {_fmt(r.get('speedup'))} |"
-              for r in res[key]]
+    L += ["", "| ZB φ at particles | N | isotrack | numpy/scipy | speedup |", "|---|---|---|---|---|"]
+    L += [f"| | {r['n']} | {_fmt(r['isotrack_s'], 'ms')} | "
+          f"{_fmt(r.get('reference_s'), 'ms')} | {_fmt(r.get('speedup'))} |"
+          for r in res["zb_particles"]]
+    for key, title, ref in (("zb_grid", "ZB φ on grid", "numpy/scipy"),
+                            ("contour", "Marching squares", "scikit-image")):
+        L += ["", f"| {title} | N | dx | nodes | isotrack | {ref} | speedup |",
+              "|---|---|---|---|---|---|---|"]
+        L += [f"| | {r['n']} | d/{round(1 / r['dx_over_d'])} | {r['nodes']} | "
+              f"{_fmt(r['isotrack_s'], 'ms')} | {_fmt(r.get('reference_s'), 'ms')} | "
+              f"{_fmt(r.get('speedup'))} |" for r in res.get(key, [])]
     L += ["", "| Inference (5-64-32-1) | rows | threads | Rust rows/s | PyTorch rows/s | "
           "ORT rows/s | Rust/ORT | Rust/PyTorch |", "|---|---|---|---|---|---|---|---|"]
     L += [f"| | {r['rows']} | {r['threads']} | {r['rust_rows_per_s']:.3g} | "
