@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import isotrack
 import numpy as np
 from conftest import run_cli
-
-import isotrack
 
 
 def test_dataset_features_train_export_from_the_command_line(tmp_path, tiny_scene):

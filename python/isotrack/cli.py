@@ -143,7 +143,7 @@ def cmd_features(args) -> int:
     from .features import feature_study
 
     res = feature_study(args.dataset, args.out, max_rows=args.max_rows)
-    for k, v in res["files"].items():
+    for v in res["files"].values():
         print(f"wrote {v}")
     return 0
 

@@ -74,7 +74,6 @@ def simulate_to_h5(
     F = int(frames if frames is not None else sim.scene_frames)
     if F < 1:
         raise ValueError(f"frames must be at least 1, got {F}")
-    n = len(sim)
     p = sim.params
     start = 0
     if resume and out.exists():
@@ -114,7 +113,9 @@ def simulate_to_h5(
     except KeyboardInterrupt:
         done = read_frames_completed(f)
         f.close()
-        raise Interrupted(f"stopped after {done} of {F} frames; {out} holds them (resume with --resume)")
+        raise Interrupted(
+            f"stopped after {done} of {F} frames; {out} holds them (resume with --resume)"
+        ) from None
     f.close()
     return out
 
