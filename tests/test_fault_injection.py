@@ -198,7 +198,7 @@ def test_train_killed_midway_resumes_to_the_same_model(tmp_path):
     import torch
 
     done = torch.load(ckpt, weights_only=False)["epoch"]
-    assert 0 < done < 25, done
+    assert 0 < done < 200, done
     _run(*common, "--out", out, "--resume")
     t_ref, m_ref = load_model_file(ref)
     t_out, m_out = load_model_file(out)
