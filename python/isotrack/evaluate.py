@@ -29,7 +29,8 @@ COLORS = {"linear": "#8c564b", "one_layer": "#1f77b4", "proposed": "#d62728", "d
 
 @dataclass
 class Predictor:
-    """Per-particle predictions for a whole run: `predict(f) -> (F, N)` φ̂ in metres."""
+    """Per-particle predictions for a run: `predict(f, n=None) -> (n, N)` φ̂ in metres for
+    its first `n` frames (all completed frames when `n` is None)."""
 
     name: str
     predict: Callable
@@ -45,19 +46,24 @@ def model_predictor(name: str, path: Path, warmup: int = 3) -> Predictor:
     if meta["arch"] == "lstm":
         from .train import lstm_rollout
 
-        def predict(f):
-            n = int(f.attrs["frames_completed"])
+        def predict(f, n=None):
+            n = _frames(f, n)
             feats = np.stack([_features(f, k, meta["features"]) for k in range(n)])
             return lstm_rollout(path, feats, f["phi"][:n], warmup=warmup).astype(np.float64)
 
         return Predictor(name, predict, float(meta["offset_c"]))
     m = load_model(path)
 
-    def predict(f):
-        n = int(f.attrs["frames_completed"])
+    def predict(f, n=None):
+        n = _frames(f, n)
         return np.stack([m.predict(_features(f, k, m.features)) for k in range(n)]).astype(np.float64)
 
     return Predictor(name, predict, m.offset_c)
+
+
+def _frames(f, n):
+    done = int(f.attrs["frames_completed"])
+    return done if n is None else min(int(n), done)
 
 
 def _features(f, k, names):
@@ -67,19 +73,21 @@ def _features(f, k, names):
 
 def ground_truth_predictor(name="cheat", offset=0.0) -> Predictor:
     """The "cheating" model: returns the ground-truth φ_i (zero RMSE by construction)."""
-    return Predictor(name, lambda f: f["phi"][: int(f.attrs["frames_completed"])].astype(float),
-                     offset)
+    return Predictor(name, lambda f, n=None: f["phi"][: _frames(f, n)].astype(float), offset)
 
 
-def fit_offset(runs, predict_run: Callable, d: float, candidates=None, max_frames=12) -> float:
+def fit_offset(runs, predict_run: Callable, d: float, candidates=None, max_frames=12,
+               frame_span=600) -> float:
     """The calibration offset c (metres) minimising the mean symmetric isoline distance to
-    ground truth over frames of the training runs (DESIGN §2; the paper added 0.1)."""
+    ground truth over `max_frames` frames spread over the first `frame_span` frames of the
+    training runs (DESIGN §2; the paper added 0.1). The span bounds the cost of the LSTM,
+    whose predictions at frame k need the rollout over every frame before it."""
     cands = np.linspace(-0.6, 0.2, 17) * d if candidates is None else np.asarray(candidates)
     score = np.zeros(len(cands))
     for run in runs:
         with open_run(run) as f:
-            n = int(f.attrs["frames_completed"])
-            phis = predict_run(f)
+            n = min(int(f.attrs["frames_completed"]), frame_span)
+            phis = predict_run(f, n)
             ks = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
             for k in ks:
                 fr = read_frame(f, int(k))

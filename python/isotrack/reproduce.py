@@ -45,8 +45,10 @@ class Preset:
 
 
 PRESETS = {
-    # The full study: the paper's 3900-frame training scene; about two hours on 2 cores.
-    "full": Preset(3900, 600, 200, 100, 1000, 20, 1_500_000, 200_000, (1500, 10_000, 100_000)),
+    # The full study: the paper's 3900-frame training scene; about 80 minutes on an idle
+    # 2-core machine. The LSTM (hidden 1000, ~5000x the proposed model's work per sample)
+    # trains on 150k windows for 20 epochs (~17 min) and its rollout dominates evaluation.
+    "full": Preset(3900, 600, 200, 100, 1000, 20, 1_500_000, 150_000, (1500, 10_000, 100_000)),
     # Same pipeline at reduced scale: under 15 minutes.
     "quick": Preset(400, 150, 20, 10, 64, 3, 200_000, 30_000, (1500, 10_000)),
     # For the test suite: seconds.
