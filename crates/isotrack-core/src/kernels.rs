@@ -30,6 +30,21 @@ impl Kernels {
         }
     }
 
+    /// The constant `4/(π h⁸)` of [`Kernels::poly6`], for loops that sum `(h² − r²)³` first.
+    pub fn poly6_coef(&self) -> f32 {
+        self.poly6
+    }
+
+    /// The constant `−30/(π h⁵)` of [`Kernels::spiky_grad_factor`].
+    pub fn spiky_grad_coef(&self) -> f32 {
+        self.spiky_grad
+    }
+
+    /// The constant `40/(π h⁵)` of [`Kernels::visc_laplacian`].
+    pub fn visc_lap_coef(&self) -> f32 {
+        self.visc_lap
+    }
+
     /// Poly6 density kernel `W(r) = 4/(π h⁸)(h² − r²)³`, taking `r²` (m²); units 1/m².
     #[inline(always)]
     pub fn poly6(&self, r2: f32) -> f32 {

@@ -17,6 +17,8 @@ pub struct CellGrid {
     pub ny: usize,
     /// `cell_start[c]..cell_start[c + 1]` are the sorted slots of cell `c = cy·nx + cx`.
     pub cell_start: Vec<u32>,
+    /// Scratch cursors of the counting sort (kept so a re-sort allocates nothing).
+    cursor: Vec<u32>,
 }
 
 /// Largest number of cells a grid may have; coarser cells are used beyond it (still exact).
@@ -45,17 +47,19 @@ impl CellGrid {
             nx,
             ny,
             cell_start: vec![0; nx * ny + 1],
+            cursor: Vec::new(),
         }
     }
 
     /// Cell coordinates of a point, clamped into the grid.
     #[inline(always)]
     pub fn cell_xy(&self, x: f64, y: f64) -> (usize, usize) {
-        let cx = ((x - self.origin[0]) * self.inv_cell).floor();
-        let cy = ((y - self.origin[1]) * self.inv_cell).floor();
-        // `as usize` saturates negatives and NaN to 0.
-        let cx = (cx.max(0.0) as usize).min(self.nx - 1);
-        let cy = (cy.max(0.0) as usize).min(self.ny - 1);
+        // Truncation of a value clamped at 0 is its floor; `max` maps NaN to 0 too. (No
+        // `f64::floor`: without SSE4.1 in the baseline target it is a libm call per point.)
+        let cx = ((x - self.origin[0]) * self.inv_cell).max(0.0) as usize;
+        let cy = ((y - self.origin[1]) * self.inv_cell).max(0.0) as usize;
+        let cx = cx.min(self.nx - 1);
+        let cy = cy.min(self.ny - 1);
         (cx, cy)
     }
 
@@ -90,10 +94,11 @@ impl CellGrid {
         }
         order.clear();
         order.resize(keys.len(), 0);
-        // Cursor per cell, reusing a scratch copy of the starts.
-        let mut cursor: Vec<u32> = self.cell_start[..ncell].to_vec();
+        // Cursor per cell, in a reused scratch copy of the starts.
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.cell_start[..ncell]);
         for (i, &k) in keys.iter().enumerate() {
-            let slot = &mut cursor[k as usize];
+            let slot = &mut self.cursor[k as usize];
             order[*slot as usize] = i as u32;
             *slot += 1;
         }

@@ -382,7 +382,8 @@ impl Scene {
                     cells(lo, hi)
                 })
                 .sum::<f64>();
-        if !(work <= MAX_LATTICE_CELLS as f64) {
+        // NaN fails the limit too.
+        if work.is_nan() || work > MAX_LATTICE_CELLS as f64 {
             return Err(scene_err(format!(
                 "spacing {d} m needs about {work:.1e} lattice cells for the domain and shapes, more than the limit of {MAX_LATTICE_CELLS}"
             )));
@@ -473,6 +474,12 @@ impl Scene {
 /// second, measured), with `α = 0.1` it settles.
 pub const DEFAULT_VISCOSITY_FACTOR: f64 = 0.1 / 8.0;
 
+/// Default support radius in units of d. At `h = 2.8 d` a lattice particle has 20 neighbours
+/// (the paper's 15–20), the poly6 lattice sum is within 0.04 % of ρ0 and the spiky gradient of
+/// a linear field is 96 % of exact; at the often quoted `2.4 d` (also 20 neighbours) the
+/// gradient is 90.5 % of exact, which steepens the hydrostatic profile by over 10 % (measured).
+pub const DEFAULT_H_FACTOR: f64 = 2.8;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -530,9 +537,3 @@ rect = { min = [0.0, 0.0], max = [0.5, 0.5] }
         assert_eq!(s.initial_particles(0).unwrap().0.len(), 400);
     }
 }
-
-/// Default support radius in units of d. At `h = 2.8 d` a lattice particle has 20 neighbours
-/// (the paper's 15–20), the poly6 lattice sum is within 0.04 % of ρ0 and the spiky gradient of
-/// a linear field is 96 % of exact; at the often quoted `2.4 d` (also 20 neighbours) the
-/// gradient is 90.5 % of exact, which steepens the hydrostatic profile by over 10 % (measured).
-pub const DEFAULT_H_FACTOR: f64 = 2.8;

@@ -27,7 +27,7 @@ use crate::boundary::Boundary;
 use crate::error::{Error, Result};
 use crate::geometry::Polygon;
 use crate::kernels::Kernels;
-use crate::neighbors::CellGrid;
+use crate::neighbors::{CellGrid, NeighbourRanges};
 use crate::scene::{DragPath, Params, Scene};
 use rayon::prelude::*;
 
@@ -107,6 +107,8 @@ pub struct Simulation {
     p: Vec<f32>,
     nnb: Vec<u32>,
     acc: Vec<[f32; 2]>,
+    /// Per particle `[p/ρ², 1/ρ]` for the force pass.
+    aux: Vec<[f32; 2]>,
     active: Vec<u8>,
     // Scratch for sorting.
     keys: Vec<u32>,
@@ -172,6 +174,7 @@ impl Simulation {
             p: vec![0.0; n],
             nnb: vec![0; n],
             acc: vec![[0.0; 2]; n],
+            aux: vec![[0.0; 2]; n],
             active: vec![0; n],
             keys: Vec::with_capacity(n),
             order: Vec::with_capacity(n),
@@ -339,39 +342,39 @@ impl Simulation {
     fn sort_and_neighbours(&mut self) {
         let grid = &mut self.grid;
         self.keys.clear();
+        let g: &CellGrid = grid;
         self.keys
-            .extend(self.x.iter().map(|q| grid.cell_of(q[0] as f64, q[1] as f64) as u32));
+            .par_extend(self.x.par_iter().map(|q| g.cell_of(q[0] as f64, q[1] as f64) as u32));
         grid.sort(&self.keys, &mut self.order);
         // Ties within a cell by particle id: the order then depends only on the positions.
+        // (The counting sort is stable and the last order was sorted, so most cells already
+        // are; the check keeps this loop cheap.)
         for c in 0..grid.nx * grid.ny {
             let (a, b) = (grid.cell_start[c] as usize, grid.cell_start[c + 1] as usize);
             let slice = &mut self.order[a..b];
             if slice.len() > 1 {
                 let ids = &self.id;
-                slice.sort_unstable_by_key(|&k| ids[k as usize]);
+                if !slice.is_sorted_by_key(|&k| ids[k as usize]) {
+                    slice.sort_unstable_by_key(|&k| ids[k as usize]);
+                }
             }
         }
         // Permute x, v, id into cell order.
-        for (s, &k) in self.order.iter().enumerate() {
-            self.tmp2[s] = self.x[k as usize];
-        }
+        let order = &self.order;
+        permute(&self.x, order, &mut self.tmp2);
         std::mem::swap(&mut self.x, &mut self.tmp2);
-        for (s, &k) in self.order.iter().enumerate() {
-            self.tmp2[s] = self.v[k as usize];
-        }
+        permute(&self.v, order, &mut self.tmp2);
         std::mem::swap(&mut self.v, &mut self.tmp2);
-        for (s, &k) in self.order.iter().enumerate() {
-            self.tmp_id[s] = self.id[k as usize];
-        }
+        permute(&self.id, order, &mut self.tmp_id);
         std::mem::swap(&mut self.id, &mut self.tmp_id);
 
         let kern = self.kernels;
-        let m = self.params.mass as f32;
+        let w_coef = kern.poly6_coef();
+        let m_w = self.params.mass as f32 * w_coef;
         let h2 = kern.h2;
         let x = &self.x;
         let grid = &self.grid;
         let bnd = &self.boundary;
-        let self_w = m * kern.poly6(0.0);
         let k_eos = self.params.k as f32;
         let rho0 = self.params.rho0 as f32;
         self.fl_chunks
@@ -390,28 +393,18 @@ impl Simulation {
                     let xi = x[i];
                     lists.fstart.push(lists.fluid.len() as u32);
                     lists.bstart.push(lists.bnd.len() as u32);
-                    let mut dens = self_w;
-                    for s in grid.neighbour_ranges(xi[0] as f64, xi[1] as f64).iter() {
-                        if s as usize == i {
-                            continue;
-                        }
-                        let xj = x[s as usize];
-                        let r2 = (xi[0] - xj[0]).powi(2) + (xi[1] - xj[1]).powi(2);
-                        if r2 < h2 {
-                            lists.fluid.push(s);
-                            dens += m * kern.poly6(r2);
-                        }
-                    }
-                    nnb[k] = lists.fluid.len() as u32 - lists.fstart[k];
+                    // Branch-free scan of the candidates: every candidate is written and the
+                    // list grows only by the accepted ones (about a third), so the loop has
+                    // no data-dependent branch to mispredict. `(h² − r²)₊³` sums the poly6
+                    // density; the particle itself (r = 0) gives the self term.
+                    let rg = grid.neighbour_ranges(xi[0] as f64, xi[1] as f64);
+                    let (fl, w_sum) = scan(&mut lists.fluid, x, &rg, xi, h2, i as u32);
+                    nnb[k] = fl;
+                    let mut dens = m_w * w_sum;
                     if !bnd.is_empty() {
-                        for s in bnd.grid.neighbour_ranges(xi[0] as f64, xi[1] as f64).iter() {
-                            let xb = bnd.x[s as usize];
-                            let r2 = (xi[0] - xb[0]).powi(2) + (xi[1] - xb[1]).powi(2);
-                            if r2 < h2 {
-                                lists.bnd.push(s);
-                                dens += bnd.psi[s as usize] * kern.poly6(r2);
-                            }
-                        }
+                        let rb = bnd.grid.neighbour_ranges(xi[0] as f64, xi[1] as f64);
+                        // ψ_b is already a mass (ρ0·d²), so no m here.
+                        dens += w_coef * scan_weighted(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2);
                     }
                     rho[k] = dens;
                     p[k] = (k_eos * (dens - rho0)).max(0.0);
@@ -427,31 +420,42 @@ impl Simulation {
         let m = self.params.mass as f32;
         let mu = self.params.mu as f32;
         let g = [self.params.gravity[0] as f32, self.params.gravity[1] as f32];
-        let (x, v, rho, p) = (&self.x, &self.v, &self.rho, &self.p);
+        // Per particle once: p/ρ² and 1/ρ, so the pair loop has no division by ρ.
+        self.aux
+            .par_iter_mut()
+            .zip(self.rho.par_iter().zip(self.p.par_iter()))
+            .for_each(|(a, (&r, &p))| {
+                let inv = 1.0 / r;
+                *a = [p * inv * inv, inv];
+            });
+        let (x, v, aux) = (&self.x, &self.v, &self.aux);
         let bnd = &self.boundary;
         let chunks = &self.fl_chunks;
+        let (h, c_spiky, c_visc) = (kern.h, kern.spiky_grad_coef(), mu * m * kern.visc_lap_coef());
         self.acc.par_chunks_mut(CHUNK).enumerate().for_each(|(ci, acc)| {
             let lists = &chunks[ci];
             for k in 0..acc.len() {
                 let i = ci * CHUNK + k;
-                let (xi, vi, rhoi, pi) = (x[i], v[i], rho[i], p[i]);
-                let pi_rho2 = pi / (rhoi * rhoi);
+                let (xi, vi, [pi_rho2, inv_rhoi]) = (x[i], v[i], aux[i]);
                 // Pressure part accumulates as an acceleration, viscosity as a force density.
                 let mut ap = [0.0f32; 2];
                 let mut f = [0.0f32; 2];
                 for &j in &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize] {
                     let j = j as usize;
-                    let dx = [xi[0] - x[j][0], xi[1] - x[j][1]];
+                    let (xj, vj, [pj_rho2, inv_rhoj]) = (x[j], v[j], aux[j]);
+                    let dx = [xi[0] - xj[0], xi[1] - xj[1]];
                     let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
-                    let inv_rhoj = 1.0 / rho[j];
-                    let pa = -m * (pi_rho2 + p[j] * inv_rhoj * inv_rhoj) * kern.spiky_grad_factor(r);
-                    let vf = mu * m * inv_rhoj * kern.visc_laplacian(r);
+                    // The list holds only r < h; coincident particles (r = 0) exert nothing.
+                    let t = h - r;
+                    let inv_r = if r > 0.0 { 1.0 / r } else { 0.0 };
+                    let pa = -m * (pi_rho2 + pj_rho2) * (c_spiky * t * t * inv_r);
+                    let vf = c_visc * inv_rhoj * t;
                     ap[0] += pa * dx[0];
                     ap[1] += pa * dx[1];
-                    f[0] += vf * (v[j][0] - vi[0]);
-                    f[1] += vf * (v[j][1] - vi[1]);
+                    f[0] += vf * (vj[0] - vi[0]);
+                    f[1] += vf * (vj[1] - vi[1]);
                 }
-                let mut a = [ap[0] + f[0] / rhoi + g[0], ap[1] + f[1] / rhoi + g[1]];
+                let mut a = [ap[0] + f[0] * inv_rhoi + g[0], ap[1] + f[1] * inv_rhoi + g[1]];
                 // Boundary samples mirror the particle's own pressure and density.
                 let pb = 2.0 * pi_rho2;
                 for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
@@ -615,4 +619,77 @@ impl Simulation {
             [acc[0] + m * v[0] as f64, acc[1] + m * v[1] as f64]
         })
     }
+}
+
+/// `dst[s] = src[order[s]]`, in parallel.
+fn permute<T: Copy + Send + Sync>(src: &[T], order: &[u32], dst: &mut [T]) {
+    dst.par_iter_mut()
+        .zip(order.par_iter())
+        .for_each(|(d, &k)| *d = src[k as usize]);
+}
+
+/// Appends to `out` the candidates of `rg` within `h2` of `xi` (excluding `self_slot`) and
+/// returns their number and `Σ (h² − r²)₊³` over all candidates, the particle itself included.
+#[inline(always)]
+fn scan(out: &mut Vec<u32>, x: &[[f32; 2]], rg: &NeighbourRanges, xi: [f32; 2], h2: f32, self_slot: u32) -> (u32, f32) {
+    let start = out.len();
+    let mut n = start;
+    let mut w = [0.0f32; LANES];
+    for &(a, b) in &rg.ranges[..rg.len] {
+        let (a, b) = (a as usize, b as usize);
+        out.resize(n + (b - a), 0);
+        let mut s = a;
+        // LANES candidates at a time into LANES partial sums: independent add chains that the
+        // compiler can keep in one SIMD register.
+        for blk in x[a..b].chunks_exact(LANES) {
+            let mut r2 = [0.0f32; LANES];
+            for l in 0..LANES {
+                let (ex, ey) = (xi[0] - blk[l][0], xi[1] - blk[l][1]);
+                r2[l] = ex * ex + ey * ey;
+            }
+            for l in 0..LANES {
+                let t = (h2 - r2[l]).max(0.0);
+                w[l] += t * t * t;
+            }
+            for (l, &q) in r2.iter().enumerate() {
+                out[n] = (s + l) as u32;
+                n += ((q < h2) & ((s + l) as u32 != self_slot)) as usize;
+            }
+            s += LANES;
+        }
+        for xj in &x[s..b] {
+            let (ex, ey) = (xi[0] - xj[0], xi[1] - xj[1]);
+            let r2 = ex * ex + ey * ey;
+            let t = (h2 - r2).max(0.0);
+            w[0] += t * t * t;
+            out[n] = s as u32;
+            n += ((r2 < h2) & (s as u32 != self_slot)) as usize;
+            s += 1;
+        }
+    }
+    out.truncate(n);
+    ((n - start) as u32, w.iter().sum())
+}
+
+/// Lanes of the candidate scan.
+const LANES: usize = 4;
+
+/// As [`scan`] for boundary samples, weighting each by its `psi` (no self to skip).
+#[inline(always)]
+fn scan_weighted(out: &mut Vec<u32>, x: &[[f32; 2]], psi: &[f32], rg: &NeighbourRanges, xi: [f32; 2], h2: f32) -> f32 {
+    let mut n = out.len();
+    let mut w = 0.0f32;
+    for &(a, b) in &rg.ranges[..rg.len] {
+        let (a, b) = (a as usize, b as usize);
+        out.resize(n + (b - a), 0);
+        for ((s, xj), &ps) in (a..b).zip(&x[a..b]).zip(&psi[a..b]) {
+            let r2 = (xi[0] - xj[0]) * (xi[0] - xj[0]) + (xi[1] - xj[1]) * (xi[1] - xj[1]);
+            let t = (h2 - r2).max(0.0);
+            w += ps * (t * t * t);
+            out[n] = s as u32;
+            n += (r2 < h2) as usize;
+        }
+    }
+    out.truncate(n);
+    w
 }

@@ -42,12 +42,13 @@ fn hydrostatic_tank_settles_to_rest_density_and_linear_pressure() {
     let h = sim.params.h;
     // Pressure against depth below the top layers, away from the walls (2h): per-particle
     // WCSPH pressure carries acoustic noise, so compare the profile averaged in depth bins.
-    // Averaged over the last 0.5 s of frames as well as in depth bins.
+    // Averaged over the last 1 s of frames as well as in depth bins (the start-up sloshing
+    // has not died out entirely after 2 s, and its phase is chaotic).
     let bin = 3.0 * sim.params.d;
     let nb = ((top / bin).ceil() as usize).max(1);
     let mut sums = vec![(0.0f64, 0.0f64, 0usize); nb];
     let mut pts: Vec<(f64, f64)> = Vec::new();
-    for _ in 0..30 {
+    for _ in 0..60 {
         sim.step_frame().unwrap();
         for i in 0..n {
             let x = sim.x_by_id[i];
@@ -73,8 +74,10 @@ fn hydrostatic_tank_settles_to_rest_density_and_linear_pressure() {
         (slope - rho0 * g).abs() / (rho0 * g) < 0.10,
         "hydrostatic gradient {slope}"
     );
+    // Bins at least half as full as the fullest (the partial top and bottom bins are left out).
+    let full = sums.iter().map(|b| b.2).max().unwrap_or(0);
     for (ps, zs, c) in sums {
-        if c >= 600 {
+        if 2 * c >= full {
             let expect = rho0 * g * zs / c as f64;
             let rel = (ps / c as f64 - expect).abs() / expect;
             println!(
