@@ -57,17 +57,29 @@ impl Mlp {
     /// with an exact evaluation to f32 rounding (the summation order differs by path).
     pub fn forward(&self, x: &[f32], mean: &[f32], scale: &[f32], out: &mut [f32]) {
         if self.layers.len() == 4 && self.layers[1] == 64 && self.layers[2] == 32 && self.layers[0] <= 8 {
-            return self.forward_fused::<64, 32>(x, mean, scale, out);
+            let slope = self.slope();
+            return self.forward_fused::<64, 32>(x, mean, scale, out, Kernel::best(slope));
         }
         self.forward_gemm(x, mean, scale, out)
     }
 
-    fn forward_fused<const H1: usize, const H2: usize>(&self, x: &[f32], mean: &[f32], scale: &[f32], out: &mut [f32]) {
-        let nin = self.layers[0];
-        let slope = match self.activation {
+    fn slope(&self) -> f32 {
+        match self.activation {
             Activation::LeakyRelu(s) => s,
             Activation::Identity => 1.0,
-        };
+        }
+    }
+
+    fn forward_fused<const H1: usize, const H2: usize>(
+        &self,
+        x: &[f32],
+        mean: &[f32],
+        scale: &[f32],
+        out: &mut [f32],
+        kernel: Kernel,
+    ) {
+        let nin = self.layers[0];
+        let slope = self.slope();
         // Transposed weights (in, out); the input standardisation folded into layer 0:
         // W0·((x − mean)·scale) + b0 = (W0·diag(scale))·x + (b0 − W0·diag(scale)·mean).
         let mut w0t = [[0.0f32; H1]; 8];
@@ -101,13 +113,16 @@ impl Mlp {
             w2: &w2,
             b2,
             slope,
+            kernel,
         };
         let run = |(blk, out): (usize, &mut [f32])| {
             let x = &x[blk * BLOCK * nin..(blk * BLOCK + out.len()) * nin];
             k.rows(x, out);
         };
-        if out.len() <= BLOCK {
-            run((0, out));
+        // On the calling thread when there is nothing to split or no one to split with: a
+        // hand-off to a one-thread pool costs a wake-up per call.
+        if out.len() <= BLOCK || rayon::current_num_threads() == 1 {
+            out.chunks_mut(BLOCK).enumerate().for_each(run);
         } else {
             out.par_chunks_mut(BLOCK).enumerate().for_each(run);
         }
@@ -168,6 +183,32 @@ impl Mlp {
     }
 }
 
+/// The instruction set of the fused kernel, chosen at run time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Kernel {
+    Scalar,
+    Avx2,
+    Avx512,
+}
+
+impl Kernel {
+    /// The widest the CPU supports. (AVX-512 computes LeakyReLU as max(v, s·v), which needs
+    /// 0 ≤ s ≤ 1: always so for trained models.)
+    fn best(slope: f32) -> Kernel {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if (0.0..=1.0).contains(&slope) && std::arch::is_x86_feature_detected!("avx512f") {
+                return Kernel::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                return Kernel::Avx2;
+            }
+        }
+        let _ = slope;
+        Kernel::Scalar
+    }
+}
+
 /// The fused 2-hidden-layer kernel's prepared weights.
 struct Fused<'a, const H1: usize, const H2: usize> {
     nin: usize,
@@ -178,25 +219,91 @@ struct Fused<'a, const H1: usize, const H2: usize> {
     w2: &'a [f32; H2],
     b2: f32,
     slope: f32,
+    kernel: Kernel,
 }
 
 impl<const H1: usize, const H2: usize> Fused<'_, H1, H2> {
     fn rows(&self, x: &[f32], out: &mut [f32]) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-                unsafe { self.rows_avx2(x, out) };
-                return;
-            }
+        match self.kernel {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Kernel::best` chose AVX-512F only where the CPU has it (and the tests
+            // force it only after the same check).
+            Kernel::Avx512 if H1 == 64 && H2 == 32 => unsafe { self.rows_avx512(x, out) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX2 and FMA.
+            Kernel::Avx2 => unsafe { self.rows_avx2(x, out) },
+            _ => self.rows_generic::<false>(x, out),
         }
-        self.rows_generic::<false>(x, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn rows_avx2(&self, x: &[f32], out: &mut [f32]) {
         self.rows_generic::<true>(x, out)
+    }
+
+    /// Eight rows at a time with 512-bit registers: layer 1 row by row into an L1 buffer,
+    /// then layer 2 with the 8 × 32 accumulators in 16 registers, each weight row loaded
+    /// once per 8 rows and each activation broadcast from memory, so the loop is bound by
+    /// the FMA units rather than by loads. Only for H1 = 64, H2 = 32.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn rows_avx512(&self, x: &[f32], out: &mut [f32]) {
+        use std::arch::x86_64::*;
+        const R: usize = 8;
+        let nin = self.nin;
+        let slope = _mm512_set1_ps(self.slope);
+        let leaky = |v: __m512| _mm512_max_ps(v, _mm512_mul_ps(v, slope));
+        let w0 = |c: usize, q: usize| _mm512_loadu_ps(self.w0t[c].as_ptr().add(16 * q));
+        let b0: [__m512; 4] = std::array::from_fn(|q| _mm512_loadu_ps(self.b0.as_ptr().add(16 * q)));
+        let b1 = [
+            _mm512_loadu_ps(self.b1.as_ptr()),
+            _mm512_loadu_ps(self.b1.as_ptr().add(16)),
+        ];
+        let w2 = [
+            _mm512_loadu_ps(self.w2.as_ptr()),
+            _mm512_loadu_ps(self.w2.as_ptr().add(16)),
+        ];
+        let mut h1 = [[0.0f32; 64]; R];
+        let mut pad = [0.0f32; R * 8];
+        let mut res = [0.0f32; R];
+        for (blk, o) in out.chunks_mut(R).enumerate() {
+            let rows = o.len();
+            let xb: &[f32] = if rows == R {
+                &x[blk * R * nin..(blk + 1) * R * nin]
+            } else {
+                pad[..rows * nin].copy_from_slice(&x[blk * R * nin..(blk * R + rows) * nin]);
+                pad[rows * nin..].iter_mut().for_each(|v| *v = 0.0);
+                &pad[..R * nin]
+            };
+            for r in 0..R {
+                let mut acc = b0;
+                for c in 0..nin {
+                    let a = _mm512_set1_ps(xb[r * nin + c]);
+                    for (q, v) in acc.iter_mut().enumerate() {
+                        *v = _mm512_fmadd_ps(a, w0(c, q), *v);
+                    }
+                }
+                for (q, v) in acc.iter().enumerate() {
+                    _mm512_storeu_ps(h1[r].as_mut_ptr().add(16 * q), leaky(*v));
+                }
+            }
+            let mut acc = [[b1[0], b1[1]]; R];
+            for c in 0..64 {
+                let wa = _mm512_loadu_ps(self.w1t[c].as_ptr());
+                let wb = _mm512_loadu_ps(self.w1t[c].as_ptr().add(16));
+                for r in 0..R {
+                    let a = _mm512_set1_ps(h1[r][c]);
+                    acc[r][0] = _mm512_fmadd_ps(a, wa, acc[r][0]);
+                    acc[r][1] = _mm512_fmadd_ps(a, wb, acc[r][1]);
+                }
+            }
+            for r in 0..R {
+                let v = _mm512_fmadd_ps(leaky(acc[r][0]), w2[0], _mm512_mul_ps(leaky(acc[r][1]), w2[1]));
+                res[r] = self.b2 + _mm512_reduce_add_ps(v);
+            }
+            o.copy_from_slice(&res[..rows]);
+        }
     }
 
     #[inline(always)]
@@ -328,7 +435,7 @@ mod tests {
             .collect();
         let m = Mlp::new(&layers, wb, Activation::LeakyRelu(0.01)).unwrap();
         let (mean, scale) = ([0.3f32, -0.2, 0.0, 1.0, 0.5], [1.0f32, 2.0, 0.5, 1.0, 1.5]);
-        for n in [1usize, 7, 256, 257, 1000] {
+        for n in [1usize, 7, 8, 9, 256, 257, 1000] {
             let x: Vec<f32> = (0..n * 5).map(|_| rnd() * 4.0).collect();
             let xs: Vec<f32> = x
                 .iter()
@@ -339,6 +446,29 @@ mod tests {
             let (mut fused, mut gemm) = (vec![0.0; n], vec![0.0; n]);
             m.forward(&x, &mean, &scale, &mut fused);
             m.forward_gemm(&x, &mean, &scale, &mut gemm);
+            // Every kernel this CPU can run, not only the one `forward` picks.
+            let mut kernels = vec![Kernel::Scalar];
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    kernels.push(Kernel::Avx2);
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    kernels.push(Kernel::Avx512);
+                }
+            }
+            for &k in &kernels {
+                let mut o = vec![0.0; n];
+                m.forward_fused::<64, 32>(&x, &mean, &scale, &mut o, k);
+                for i in 0..n {
+                    assert!(
+                        (o[i] as f64 - r[i]).abs() < 2e-5,
+                        "{k:?} n={n} row {i}: {} vs {}",
+                        o[i],
+                        r[i]
+                    );
+                }
+            }
             for i in 0..n {
                 assert!(
                     (fused[i] as f64 - r[i]).abs() < 2e-5,
