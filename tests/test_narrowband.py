@@ -6,7 +6,7 @@ import isotrack
 import numpy as np
 import pytest
 from isotrack.bench import dam_break, domain_grid, hausdorff
-from isotrack.narrowband import narrowband_grid, surface_gate
+from isotrack.narrowband import narrowband_grid, narrowband_isolines, surface_gate
 from isotrack.scenes import TEST_SCENES
 
 
@@ -32,12 +32,40 @@ def test_narrowband_isolines_equal_full_grid(scene):
             h = hausdorff(lines, isotrack.isolines(f, origin, dx))
             assert h <= 0.05 * d, (scene, frame, name, h / d)
             assert info["band_nodes"] < info["nodes"]
+            tiled, tinfo = narrowband_isolines(pos, near, R, origin, dx, shape, radius=r)
+            h = hausdorff(lines, tiled)
+            assert h <= 0.05 * d, (scene, frame, name, "tiles", h / d)
+            assert tinfo["tiles"] < tinfo["tiles_total"]
         # The learned reconstruction M (values = ground-truth φ, c = −0.25 d) as well.
         c = -0.25 * d
         fm = isotrack.reconstruct_grid(pos, phi, r, R, origin, dx, shape, c)
         nm, _ = narrowband_grid(pos, gates["phi"], R, origin, dx, shape, values=phi, offset=c)
-        h = hausdorff(isotrack.isolines(fm, origin, dx), isotrack.isolines(nm, origin, dx))
+        full_m = isotrack.isolines(fm, origin, dx)
+        h = hausdorff(full_m, isotrack.isolines(nm, origin, dx))
         assert h <= 0.05 * d, (scene, frame, "M", h / d)
+        tm, _ = narrowband_isolines(pos, gates["phi"], R, origin, dx, shape, values=phi, offset=c)
+        assert hausdorff(full_m, tm) <= 0.05 * d, (scene, frame, "M tiles")
+
+
+def test_tiled_band_work_grows_with_the_surface_not_the_area():
+    # On the initial lattice of a dam-break column (N = 20 inside) the neighbour gate marks
+    # only the column's rim; grid nodes grow like N, the rim like √N.
+    work = []
+    for n in (10_000, 160_000):
+        sim = dam_break(n)
+        p = sim.params
+        origin, dx, shape = domain_grid(p)
+        pos = np.array(sim.positions, dtype=np.float64)
+        near = surface_gate("neighbors", neighbors=sim.neighbors)
+        lines, info = narrowband_isolines(pos, near, p["R"], origin, dx, shape, radius=p["radius"])
+        full = isotrack.isolines(isotrack.zhu_bridson_grid(pos, p["radius"], p["R"], origin, dx,
+                                                          shape), origin, dx)
+        assert hausdorff(full, lines) <= 0.05 * p["d"]
+        work.append((info["nodes"], shape[0] * shape[1], info["indexed"], len(pos)))
+    (b0, g0, i0, n0), (b1, g1, i1, n1) = work
+    assert g1 / g0 > 12  # 16x the particles: about 16x the grid
+    assert b1 / b0 < 0.5 * g1 / g0, work  # the band grows far slower (about 4x)
+    assert i1 / n1 < 0.5 * i0 / n0, work  # and so does the share of particles indexed
 
 
 def test_band_is_a_small_fraction_of_the_grid_at_larger_sizes():

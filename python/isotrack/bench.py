@@ -4,9 +4,9 @@
 Sections (JSON keys): ``machine``; ``sph`` (particle-steps/s of the dam break at ~N
 particles); ``zb_particles`` and ``zb_grid`` (isotrack vs the numpy/scipy reference of
 ``isotrack.reference``, grid dx = d/2); ``inference`` (the proposed 5-64-32-1 model: Rust vs
-PyTorch CPU vs ONNX Runtime, 1 and 2 threads — each thread count runs in its own worker
-subprocess, because rayon's global pool size is fixed per process by ``RAYON_NUM_THREADS``;
-torch and ONNX Runtime get the same count); ``reconstruction`` (learned M on the grid and
+PyTorch CPU vs ONNX Runtime, 1 and 2 threads — each engine and thread count runs in its own
+worker subprocess: rayon's global pool size is fixed per process by ``RAYON_NUM_THREADS``,
+and an idle pool of one engine spinning beside another would distort both); ``reconstruction`` (learned M on the grid and
 marching squares); ``frame`` (one displayed frame: the simulation steps of one frame plus
 the ground-truth vs the learned isolines); ``narrowband`` (full grid vs narrow band gated by
 learned φ̂, neighbour count, density: band size, time, isoline Hausdorff distance);
@@ -260,66 +260,90 @@ def bench_contour(sizes, repeats: int) -> list[dict]:
     return rows
 
 
-def _inference_worker(spec: dict) -> dict:
-    """Runs in a subprocess with RAYON_NUM_THREADS = threads: Rust vs torch vs ORT."""
-    import onnxruntime as ort
-    import torch
+ENGINES = ("rust", "torch", "onnxruntime")
 
+
+def _inference_worker(spec: dict) -> dict:
+    """Runs in a subprocess with RAYON_NUM_THREADS = threads, timing one engine only: an idle
+    thread pool of another engine in the same process (rayon's, OpenMP's) spins for a while
+    after each call and would steal the cores from the engine being timed. Returns the
+    timings and, for the accuracy check, the predictions of every batch's first rows."""
     import isotrack
 
-    from .models import model_from_file
+    from .modelfile import load_model_file
 
-    threads, repeats = int(spec["threads"]), int(spec["repeats"])
-    torch.set_num_threads(threads)
-    native = isotrack.load_model(spec["model"])
-    tmodel, meta = model_from_file(spec["model"])
-    mean = torch.tensor(meta["feature_mean"], dtype=torch.float32)
-    std = torch.tensor(meta["feature_std"], dtype=torch.float32)
-    tmean, tstd = float(meta["target_mean"]), float(meta["target_std"])
+    threads, repeats, engine = int(spec["threads"]), int(spec["repeats"]), spec["engine"]
+    _, meta = load_model_file(spec["model"])
+    if engine == "rust":
+        native = isotrack.load_model(spec["model"])
 
-    def torch_predict(X):
-        with torch.inference_mode():
-            return (tmodel((torch.from_numpy(X) - mean) / std) * tstd + tmean).numpy()
+        def predict(X):
+            return native.predict(X)
+    elif engine == "torch":
+        import torch
 
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    sess = ort.InferenceSession(spec["onnx"], so, providers=["CPUExecutionProvider"])
+        from .models import model_from_file
+
+        torch.set_num_threads(threads)
+        tmodel, _ = model_from_file(spec["model"])
+        mean = torch.tensor(meta["feature_mean"], dtype=torch.float32)
+        std = torch.tensor(meta["feature_std"], dtype=torch.float32)
+        tmean, tstd = float(meta["target_mean"]), float(meta["target_std"])
+
+        def predict(X):
+            with torch.inference_mode():
+                return (tmodel((torch.from_numpy(X) - mean) / std) * tstd + tmean).numpy()[:, 0]
+    else:
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = threads
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        sess = ort.InferenceSession(spec["onnx"], so, providers=["CPUExecutionProvider"])
+
+        def predict(X):
+            return sess.run(None, {"features": X})[0][:, 0]
     rng = np.random.default_rng(0)
     out = []
     for n in spec["batches"]:
         X = (rng.standard_normal((n, 5)) * np.asarray(meta["feature_std"])
              + np.asarray(meta["feature_mean"])).astype(np.float32)
-        a = native.predict(X)
-        b = torch_predict(X)[:, 0]
-        c = sess.run(None, {"features": X})[0][:, 0]
-        row = {"rows": n, "threads": threads,
-               "max_abs_diff_torch_m": float(np.abs(a - b).max()),
-               "max_abs_diff_onnx_m": float(np.abs(a - c).max())}
-        for name, fn in (("rust", lambda: native.predict(X)), ("torch", lambda: torch_predict(X)),
-                         ("onnxruntime", lambda: sess.run(None, {"features": X}))):
-            t = timeit(fn, repeats)
-            row[f"{name}_s"] = t
-            row[f"{name}_rows_per_s"] = n / t
-        row["rust_vs_onnx"] = row["onnxruntime_s"] / row["rust_s"]
-        row["rust_vs_torch"] = row["torch_s"] / row["rust_s"]
-        out.append(row)
+        head = np.asarray(predict(X))[:1000]
+        t = timeit(lambda: predict(X), repeats)
+        out.append({"rows": n, "s": t, "head": head.astype(float).tolist()})
     return {"rows": out}
 
 
 def bench_inference(model: Path, onnx_path: Path, batches, repeats: int, threads=(1, 2)) -> list:
+    """Rust vs PyTorch vs ONNX Runtime on the same inputs, each engine in its own worker
+    process with the same thread count, run one after another in this command."""
     rows = []
     for t in threads:
         env = dict(os.environ, RAYON_NUM_THREADS=str(t), OMP_NUM_THREADS=str(t),
                    MKL_NUM_THREADS=str(t), OPENBLAS_NUM_THREADS=str(t))
-        spec = {"threads": t, "repeats": repeats, "model": str(model), "onnx": str(onnx_path),
-                "batches": list(batches)}
-        r = subprocess.run([sys.executable, "-m", "isotrack.bench", "--worker", json.dumps(spec)],
-                           env=env, capture_output=True, text=True, check=False)
-        if r.returncode != 0:
-            raise RuntimeError(f"inference worker ({t} threads) failed: {r.stderr.strip()[-500:]}")
-        rows.extend(json.loads(r.stdout.strip().splitlines()[-1])["rows"])
+        res = {}
+        for engine in ENGINES:
+            spec = {"threads": t, "repeats": repeats, "model": str(model),
+                    "onnx": str(onnx_path), "batches": list(batches), "engine": engine}
+            r = subprocess.run([sys.executable, "-m", "isotrack.bench", "--worker",
+                                json.dumps(spec)], env=env, capture_output=True, text=True,
+                               check=False)
+            if r.returncode != 0:
+                raise RuntimeError(f"inference worker ({engine}, {t} threads) failed: "
+                                   f"{r.stderr.strip()[-500:]}")
+            res[engine] = json.loads(r.stdout.strip().splitlines()[-1])["rows"]
+        for k, n in enumerate(batches):
+            row = {"rows": n, "threads": t}
+            rust = np.asarray(res["rust"][k]["head"])
+            row["max_abs_diff_torch_m"] = float(np.abs(rust - res["torch"][k]["head"]).max())
+            row["max_abs_diff_onnx_m"] = float(np.abs(rust - res["onnxruntime"][k]["head"]).max())
+            for engine in ENGINES:
+                row[f"{engine}_s"] = res[engine][k]["s"]
+                row[f"{engine}_rows_per_s"] = n / res[engine][k]["s"]
+            row["rust_vs_onnx"] = row["onnxruntime_s"] / row["rust_s"]
+            row["rust_vs_torch"] = row["torch_s"] / row["rust_s"]
+            rows.append(row)
     return rows
 
 
@@ -377,9 +401,12 @@ def bench_reconstruction_and_frame(model_path: Path, sizes, repeats: int, ref_ma
 
 
 def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
+    """Full-grid isolines (ZB on the whole grid + marching squares) against narrow-band
+    isolines (tiles around the gated particles only), per gate: band size, time with and
+    without the gate's own cost, and the Hausdorff distance between the two sets of lines."""
     import isotrack
 
-    from .narrowband import narrowband_grid, surface_gate
+    from .narrowband import narrowband_isolines, surface_gate
 
     model = isotrack.load_model(model_path)
     rows = []
@@ -391,13 +418,15 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
         d, R, r = p["d"], p["R"], p["radius"]
         pos = np.array(sim.positions, dtype=np.float64)
         origin, dx, shape = domain_grid(p)
-        full = isotrack.zhu_bridson_grid(pos, r, R, origin, dx, shape)
-        lines = isotrack.isolines(full, origin, dx)
-        t_full = timeit(lambda: isotrack.zhu_bridson_grid(pos, r, R, origin, dx, shape), repeats)
-        t_iso = timeit(lambda: isotrack.isolines(full, origin, dx), repeats)
+
+        def full_isolines():
+            return isotrack.isolines(isotrack.zhu_bridson_grid(pos, r, R, origin, dx, shape),
+                                     origin, dx)
+
+        lines = full_isolines()
+        t_full = timeit(full_isolines, repeats)
         N = np.array(sim.neighbors)
         rho = np.array(sim.density, dtype=np.float64)
-        phi_hat = model.predict(sim).astype(np.float64)
         gates = {
             "learned_phi": lambda: surface_gate("phi", phi=model.predict(sim), neighbors=N, d=d),
             # A perfect model's gate: the ground-truth φ_i (the quick-fit model predicts metres
@@ -409,29 +438,22 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
             "density_0.99": lambda: surface_gate("density", density=rho, rho0=p["rho0"],
                                                  threshold=0.99),
         }
-        row = {"n": len(pos), "nodes": shape[0] * shape[1], "full_grid_s": t_full,
-               "isolines_full_s": t_iso, "gates": {}}
+        row = {"n": len(pos), "nodes": shape[0] * shape[1], "full_isolines_s": t_full,
+               "gates": {}}
         for name, gate_fn in gates.items():
             near = gate_fn()
-            f, info = narrowband_grid(pos, near, R, origin, dx, shape, radius=r)
-            nb_lines = isotrack.isolines(f, origin, dx)
+            nb_lines, info = narrowband_isolines(pos, near, R, origin, dx, shape, radius=r)
             t_gate = timeit(gate_fn, repeats)
-            t_nb = timeit(lambda near=near: narrowband_grid(
+            t_nb = timeit(lambda near=near: narrowband_isolines(
                 pos, near, R, origin, dx, shape, radius=r), repeats)
-            g = {"gated": info["gated"], "gated_frac": info["gated"] / len(pos),
-                 "band_nodes": info["band_nodes"], "band_frac": info["band_nodes"] / info["nodes"],
-                 "probes": info["probes"], "gate_s": t_gate, "narrowband_s": t_nb,
-                 "speedup_vs_full": t_full / t_nb,
-                 "hausdorff_d": hausdorff(lines, nb_lines) / d,
-                 "sign_mismatch_nodes": int(((f < 0) != (full < 0)).sum())}
-            if name == "learned_phi":
-                fl = isotrack.reconstruct_grid(pos, phi_hat, r, R, origin, dx, shape,
-                                               model.offset_c)
-                fm, _ = narrowband_grid(pos, near, R, origin, dx, shape, values=phi_hat,
-                                        offset=model.offset_c)
-                g["learned_M_hausdorff_d"] = hausdorff(
-                    isotrack.isolines(fl, origin, dx), isotrack.isolines(fm, origin, dx)) / d
-            row["gates"][name] = g
+            row["gates"][name] = {
+                "gated": info["gated"], "gated_frac": info["gated"] / len(pos),
+                "tiles": info["tiles"], "tiles_total": info["tiles_total"],
+                "band_nodes": info["nodes"], "band_frac": info["nodes"] / row["nodes"],
+                "indexed": info["indexed"], "gate_s": t_gate, "narrowband_s": t_nb,
+                "speedup_vs_full": t_full / t_nb,
+                "speedup_with_gate": t_full / (t_nb + t_gate),
+                "hausdorff_d": hausdorff(lines, nb_lines) / d}
         rows.append(row)
     return rows
 
@@ -561,8 +583,8 @@ def targets(res: dict) -> list[dict]:
     nb = _at(res["narrowband"], 1_000_000)
     if nb:
         v = max(g["speedup_vs_full"] for g in nb["gates"].values() if g["hausdorff_d"] <= 0.05)
-        add(f"narrow band >= 10x full grid at {nb['n']} particles (exact gates)", v, ">= 10",
-            v >= 10)
+        add(f"narrow-band isolines >= 10x full grid at {nb['n']} particles (best exact gate)",
+            v, ">= 10", v >= 10)
     fr = _at(res["frame"], 1500)
     if fr:
         add(f"learned isolines of one displayed frame (ms), {fr['n']} particles",
@@ -621,14 +643,16 @@ def markdown(res: dict) -> str:
           f"{_fmt(r['truth_isolines_s'], 'ms')} | {_fmt(r['learned_isolines_s'], 'ms')} | "
           f"{_fmt(r['truth_frame_s'], 'ms')} | {_fmt(r['learned_frame_s'], 'ms')} |"
           for r in res["frame"]]
-    L += ["", "| Narrow band (ZB, d/2) | N | gate | gated | band nodes / grid | gate | band "
-          "grid | full grid | speedup | Hausdorff (d) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    L += ["", "| Narrow-band isolines (ZB, d/2) | N | gate | gated | tiles | nodes evaluated | "
+          "gate | band isolines | full isolines | speedup | with gate | Hausdorff (d) |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["narrowband"]:
         for name, g in r["gates"].items():
             L.append(f"| | {r['n']} | {name} | {g['gated_frac']:.1%} | "
-                     f"{g['band_nodes']} / {r['nodes']} ({g['band_frac']:.1%}) | "
-                     f"{_fmt(g['gate_s'], 'ms')} | {_fmt(g['narrowband_s'], 'ms')} | "
-                     f"{_fmt(r['full_grid_s'], 'ms')} | {g['speedup_vs_full']:.1f} | "
+                     f"{g['tiles']} / {g['tiles_total']} | {g['band_nodes']} "
+                     f"({g['band_frac']:.1%}) | {_fmt(g['gate_s'], 'ms')} | "
+                     f"{_fmt(g['narrowband_s'], 'ms')} | {_fmt(r['full_isolines_s'], 'ms')} | "
+                     f"{g['speedup_vs_full']:.1f} | {g['speedup_with_gate']:.1f} | "
                      f"{g['hausdorff_d']:.3g} |")
     ml = res["model_load"]
     L += ["", "| Model load → first prediction | proposed (native) | LSTM h=1000 (torch) | "

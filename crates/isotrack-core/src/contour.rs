@@ -50,36 +50,48 @@ fn edge_id(code: u8, j: usize, i: usize, nx: usize, ny: usize) -> u64 {
 }
 
 fn crossing(field: &[f64], g: &GridSpec, id: u64, level: f64) -> [f64; 2] {
-    let (nx, ny) = (g.nx, g.ny);
-    let nh = (ny * (nx - 1)) as u64;
-    let ((ja, ia), (jb, ib)) = if id < nh {
-        let j = (id / (nx as u64 - 1)) as usize;
-        let i = (id % (nx as u64 - 1)) as usize;
-        ((j, i), (j, i + 1))
-    } else {
-        let k = id - nh;
-        let j = (k / nx as u64) as usize;
-        let i = (k % nx as u64) as usize;
-        ((j, i), (j + 1, i))
-    };
-    let va = field[ja * nx + ia];
-    let vb = field[jb * nx + ib];
-    let t = (level - va) / (vb - va);
-    let pa = g.node(ja, ia);
-    let pb = g.node(jb, ib);
-    [pa[0] + t * (pb[0] - pa[0]), pa[1] + t * (pb[1] - pa[1])]
+    let nx = g.nx;
+    let ((ja, ia), (jb, ib)) = edge_nodes(id, nx, g.ny);
+    interpolate(
+        field[ja * nx + ia],
+        field[jb * nx + ib],
+        g.node(ja, ia),
+        g.node(jb, ib),
+        level,
+    )
 }
 
 /// The segments (as pairs of edge ids) of one row of cells.
 fn row_segments(field: &[f64], nx: usize, ny: usize, j: usize, level: f64, out: &mut Vec<(u64, u64)>) {
     let r0 = &field[j * nx..(j + 1) * nx];
     let r1 = &field[(j + 1) * nx..(j + 2) * nx];
-    for i in 0..nx - 1 {
-        let (a, b, c, d) = (r0[i], r0[i + 1], r1[i + 1], r1[i]);
+    cell_row_segments(r0, r1, j, 0, nx, ny, level, |a, b| out.push((a, b)));
+}
+
+/// The segments of the cells between node rows `j` (values `r0`) and `j + 1` (`r1`), whose
+/// first node is at global column `i_base`: `emit(edge, edge)` per segment, with edge ids of
+/// the whole `(ny, nx)` grid (so pieces of a grid evaluated tile by tile link up).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(crate) fn cell_row_segments(
+    r0: &[f64],
+    r1: &[f64],
+    j: usize,
+    i_base: usize,
+    nx: usize,
+    ny: usize,
+    level: f64,
+    mut emit: impl FnMut(u64, u64),
+) {
+    for l in 0..r0.len().saturating_sub(1) {
+        let (a, b, c, d) = (r0[l], r0[l + 1], r1[l + 1], r1[l]);
         let case = (a < level) as usize
             | ((b < level) as usize) << 1
             | ((c < level) as usize) << 2
             | ((d < level) as usize) << 3;
+        if case == 0 || case == 15 {
+            continue;
+        }
         let segs: &[(u8, u8)] = match case {
             5 | 10 => {
                 let centre_inside = (a + b + c + d) * 0.25 < level;
@@ -91,9 +103,33 @@ fn row_segments(field: &[f64], nx: usize, ny: usize, j: usize, level: f64, out: 
             }
             _ => SEGMENTS[case],
         };
+        let i = i_base + l;
         for &(e0, e1) in segs {
-            out.push((edge_id(e0, j, i, nx, ny), edge_id(e1, j, i, nx, ny)));
+            emit(edge_id(e0, j, i, nx, ny), edge_id(e1, j, i, nx, ny));
         }
+    }
+}
+
+/// The crossing on a cell edge between node values `va` at `pa` and `vb` at `pb`.
+#[inline]
+pub(crate) fn interpolate(va: f64, vb: f64, pa: [f64; 2], pb: [f64; 2], level: f64) -> [f64; 2] {
+    let t = (level - va) / (vb - va);
+    [pa[0] + t * (pb[0] - pa[0]), pa[1] + t * (pb[1] - pa[1])]
+}
+
+/// The two nodes `((ja, ia), (jb, ib))` of global edge `id`.
+#[inline]
+pub(crate) fn edge_nodes(id: u64, nx: usize, ny: usize) -> ((usize, usize), (usize, usize)) {
+    let nh = (ny * (nx - 1)) as u64;
+    if id < nh {
+        let j = (id / (nx as u64 - 1)) as usize;
+        let i = (id % (nx as u64 - 1)) as usize;
+        ((j, i), (j, i + 1))
+    } else {
+        let k = id - nh;
+        let j = (k / nx as u64) as usize;
+        let i = (k % nx as u64) as usize;
+        ((j, i), (j + 1, i))
     }
 }
 
@@ -138,7 +174,7 @@ pub fn isolines(field: &[f64], grid: GridSpec, level: f64) -> Result<Vec<Polylin
 
 /// Links undirected segments sharing edge ids into polylines (open chains first, then loops),
 /// in a deterministic order.
-fn link(segments: &[(u64, u64)], point: impl Fn(u64) -> [f64; 2]) -> Vec<Polyline> {
+pub(crate) fn link(segments: &[(u64, u64)], point: impl Fn(u64) -> [f64; 2]) -> Vec<Polyline> {
     // Each edge is shared by at most two segments (the two cells beside it).
     let mut incident: HashMap<u64, [u32; 2]> = HashMap::with_capacity(segments.len() * 2);
     for (s, &(a, b)) in segments.iter().enumerate() {

@@ -13,10 +13,12 @@
 //! the gated particles and the rows (∝ √N in 2D), not with the area; what remains
 //! proportional to the area is writing the dense output, and to N the index and the gate.
 
+use crate::contour::{cell_row_segments, edge_nodes, interpolate, link, Polyline};
 use crate::error::{invalid, Result};
 use crate::levelset::{centroid_row_span, check_positions, GridSpec, RowScratch};
 use crate::neighbors::PointIndex;
 use rayon::prelude::*;
+use std::collections::HashMap;
 
 /// A narrow-band field plus what it cost.
 #[derive(Clone, Debug)]
@@ -42,30 +44,7 @@ pub fn narrowband_grid(
     grid: GridSpec,
     offset: f64,
 ) -> Result<NarrowBand> {
-    check_positions(positions)?;
-    grid.validate()?;
-    let n = positions.len();
-    if !(r_big.is_finite() && r_big > 0.0) {
-        return Err(invalid(format!("R must be a positive finite length, got {r_big}")));
-    }
-    if !(band.is_finite() && band >= 0.0) {
-        return Err(invalid(format!(
-            "band must be a non-negative finite length, got {band}"
-        )));
-    }
-    if value.len() != n || near.len() != n {
-        return Err(invalid(format!(
-            "values ({}) and gate ({}) must have one entry per particle ({n})",
-            value.len(),
-            near.len()
-        )));
-    }
-    if let Some(i) = value.iter().position(|v| !v.is_finite()) {
-        return Err(invalid(format!("values must be finite; particle {i} is {}", value[i])));
-    }
-    if !offset.is_finite() {
-        return Err(invalid("offset must be finite"));
-    }
+    check_inputs(positions, value, near, r_big, band, &grid, offset)?;
     let index = PointIndex::new(positions, r_big);
     let sorted_value: Vec<f64> = index.order.iter().map(|&i| value[i as usize] + offset).collect();
     let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
@@ -174,6 +153,214 @@ pub fn narrowband_grid(
     })
 }
 
+fn check_inputs(
+    positions: &[[f64; 2]],
+    value: &[f64],
+    near: &[bool],
+    r_big: f64,
+    band: f64,
+    grid: &GridSpec,
+    offset: f64,
+) -> Result<()> {
+    check_positions(positions)?;
+    grid.validate()?;
+    let n = positions.len();
+    if !(r_big.is_finite() && r_big > 0.0) {
+        return Err(invalid(format!("R must be a positive finite length, got {r_big}")));
+    }
+    if !(band.is_finite() && band >= 0.0) {
+        return Err(invalid(format!(
+            "band must be a non-negative finite length, got {band}"
+        )));
+    }
+    if value.len() != n || near.len() != n {
+        return Err(invalid(format!(
+            "values ({}) and gate ({}) must have one entry per particle ({n})",
+            value.len(),
+            near.len()
+        )));
+    }
+    if let Some(i) = value.iter().position(|v| !v.is_finite()) {
+        return Err(invalid(format!("values must be finite; particle {i} is {}", value[i])));
+    }
+    if !offset.is_finite() {
+        return Err(invalid("offset must be finite"));
+    }
+    Ok(())
+}
+
+/// Narrow-band isolines plus what they cost.
+#[derive(Clone, Debug)]
+pub struct BandIsolines {
+    /// The level-`level` isolines, as [`crate::contour::isolines`] gives them on the full grid.
+    pub lines: Vec<Polyline>,
+    /// Tiles evaluated (of `TILE × TILE` cells each) and in all.
+    pub tiles: usize,
+    pub tiles_total: usize,
+    /// Nodes evaluated exactly.
+    pub nodes: usize,
+    /// Particles the gate marked, and particles indexed (those that can reach a band tile).
+    pub gated: usize,
+    pub indexed: usize,
+}
+
+/// Cells per side of a narrow-band tile.
+pub const TILE: usize = 16;
+
+/// The isolines of the centroid-form field (as [`narrowband_grid`]) computed only in the
+/// tiles of `TILE × TILE` cells that meet the band around the gated particles: the field is
+/// evaluated exactly on those tiles (equal to the full grid up to the rounding of
+/// a different summation order: only the particles near band tiles are indexed), marching squares runs
+/// on their cells, and the pieces are linked through the edges the tiles share. A tile the
+/// band misses holds no sign change when the gate is right (any sign change has both nodes
+/// within `band` of a gated particle), so it is never touched: the work grows with the
+/// surface. What still grows with `N` is one pass over the gate and the positions to find
+/// the particles that can reach a band tile; only those are indexed.
+#[allow(clippy::too_many_arguments)]
+pub fn narrowband_isolines(
+    positions: &[[f64; 2]],
+    value: &[f64],
+    near: &[bool],
+    r_big: f64,
+    band: f64,
+    grid: GridSpec,
+    offset: f64,
+    level: f64,
+) -> Result<BandIsolines> {
+    check_inputs(positions, value, near, r_big, band, &grid, offset)?;
+    if !level.is_finite() {
+        return Err(invalid("level must be finite"));
+    }
+    let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
+    let (ntx, nty) = ((nx.max(2) - 1).div_ceil(TILE), (ny.max(2) - 1).div_ceil(TILE));
+    let empty = |gated| BandIsolines {
+        lines: Vec::new(),
+        tiles: 0,
+        tiles_total: ntx * nty,
+        nodes: 0,
+        gated,
+        indexed: 0,
+    };
+    if nx < 2 || ny < 2 {
+        return Ok(empty(near.iter().filter(|&&g| g).count()));
+    }
+    let tile_w = TILE as f64 * dx;
+    // Tiles whose cells meet the box of a gated particle's band disc.
+    let mut marked = vec![false; ntx * nty];
+    let mut gated = 0usize;
+    let cell_range = |lo: f64, hi: f64, o: f64, ncell: usize| -> Option<(usize, usize)> {
+        // Cells [a, b] holding nodes in [lo, hi]: node k is in cells k−1 and k.
+        let a = ((lo - o) / dx).ceil() - 1.0;
+        let b = ((hi - o) / dx).floor();
+        let (a, b) = (a.max(0.0), b.min(ncell as f64 - 1.0));
+        (a <= b).then_some((a as usize, b as usize))
+    };
+    for (p, _) in positions.iter().zip(near).filter(|(_, &g)| g) {
+        gated += 1;
+        let (Some((ca, cb)), Some((ra, rb))) = (
+            cell_range(p[0] - band, p[0] + band, grid.origin[0], nx - 1),
+            cell_range(p[1] - band, p[1] + band, grid.origin[1], ny - 1),
+        ) else {
+            continue;
+        };
+        for tj in ra / TILE..=rb / TILE {
+            for ti in ca / TILE..=cb / TILE {
+                marked[tj * ntx + ti] = true;
+            }
+        }
+    }
+    let tiles: Vec<(usize, usize)> = (0..nty)
+        .flat_map(|tj| (0..ntx).map(move |ti| (tj, ti)))
+        .filter(|&(tj, ti)| marked[tj * ntx + ti])
+        .collect();
+    if tiles.is_empty() {
+        return Ok(empty(gated));
+    }
+    // The particles within R of a marked tile: those in a tile within k tiles of one.
+    let k = (r_big / tile_w).ceil() as isize;
+    let mut reach = vec![false; ntx * nty];
+    for &(tj, ti) in &tiles {
+        let (tj, ti) = (tj as isize, ti as isize);
+        for a in (tj - k).max(0)..=(tj + k).min(nty as isize - 1) {
+            for b in (ti - k).max(0)..=(ti + k).min(ntx as isize - 1) {
+                reach[a as usize * ntx + b as usize] = true;
+            }
+        }
+    }
+    let tile_of = |p: &[f64; 2]| -> Option<usize> {
+        let tx = ((p[0] - grid.origin[0]) / tile_w).floor();
+        let ty = ((p[1] - grid.origin[1]) / tile_w).floor();
+        // Beyond k tiles outside the grid no node is within R; nearer, the clamped border
+        // tile's reach covers everything the particle can touch.
+        let kf = k as f64;
+        if !(tx >= -kf && ty >= -kf && tx <= (ntx - 1) as f64 + kf && ty <= (nty - 1) as f64 + kf) {
+            return None;
+        }
+        let tx = (tx.max(0.0) as usize).min(ntx - 1);
+        let ty = (ty.max(0.0) as usize).min(nty - 1);
+        Some(ty * ntx + tx)
+    };
+    let picked: Vec<u32> = positions
+        .par_iter()
+        .enumerate()
+        .filter(|(_, p)| tile_of(p).is_some_and(|t| reach[t]))
+        .map(|(i, _)| i as u32)
+        .collect();
+    let pts: Vec<[f64; 2]> = picked.iter().map(|&i| positions[i as usize]).collect();
+    let index = PointIndex::new(&pts, r_big);
+    let sorted_value: Vec<f64> = index
+        .order
+        .iter()
+        .map(|&s| value[picked[s as usize] as usize] + offset)
+        .collect();
+
+    // Each tile: exact nodes, then marching squares on its cells with whole-grid edge ids.
+    type Piece = (Vec<(u64, u64)>, Vec<(u64, [f64; 2])>, usize);
+    let pieces: Vec<Piece> = tiles
+        .par_iter()
+        .map_init(RowScratch::default, |scratch, &(tj, ti)| {
+            let (j0, i0) = (tj * TILE, ti * TILE);
+            let (j1, i1) = ((j0 + TILE).min(ny - 1), (i0 + TILE).min(nx - 1));
+            let w = i1 - i0 + 1;
+            let mut vals = vec![0.0f64; (j1 - j0 + 1) * w];
+            for (r, row) in vals.chunks_mut(w).enumerate() {
+                centroid_row_span(&index, &sorted_value, &grid, j0 + r, i0, i1 + 1, r_big, scratch, row);
+            }
+            let mut segs = Vec::new();
+            let mut points = Vec::new();
+            let node = |j: usize, i: usize| vals[(j - j0) * w + (i - i0)];
+            for r in 0..j1 - j0 {
+                let (r0, r1) = (&vals[r * w..(r + 1) * w], &vals[(r + 1) * w..(r + 2) * w]);
+                cell_row_segments(r0, r1, j0 + r, i0, nx, ny, level, |a, b| segs.push((a, b)));
+            }
+            for &(a, b) in &segs {
+                for e in [a, b] {
+                    let ((ja, ia), (jb, ib)) = edge_nodes(e, nx, ny);
+                    let p = interpolate(node(ja, ia), node(jb, ib), grid.node(ja, ia), grid.node(jb, ib), level);
+                    points.push((e, p));
+                }
+            }
+            (segs, points, vals.len())
+        })
+        .collect();
+    let mut segments = Vec::new();
+    let mut at: HashMap<u64, [f64; 2]> = HashMap::new();
+    let mut nodes = 0;
+    for (segs, points, n) in pieces {
+        segments.extend(segs);
+        at.extend(points);
+        nodes += n;
+    }
+    Ok(BandIsolines {
+        lines: link(&segments, |e| at[&e]),
+        tiles: tiles.len(),
+        tiles_total: ntx * nty,
+        nodes,
+        gated,
+        indexed: pts.len(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -262,5 +449,55 @@ mod tests {
         assert!(nb.field.iter().all(|v| v.abs() == 0.02));
         assert!(narrowband_grid(&p, &[0.0], &[true], 0.02, 0.03, g, 0.0).is_err());
         assert!(narrowband_grid(&p, &vec![0.0; p.len()], &vec![true; p.len()], 0.02, -1.0, g, 0.0).is_err());
+    }
+
+    #[test]
+    fn tiled_band_isolines_equal_the_full_grid_isolines() {
+        use crate::contour::isolines;
+        let d = 0.01;
+        let p = particles(d);
+        let (r, r_big) = (0.5 * d, 2.0 * d);
+        let g = GridSpec {
+            origin: [0.0, 0.0],
+            dx: d / 2.0,
+            ny: 200,
+            nx: 220,
+        };
+        let full = isolines(&zhu_bridson_grid(&p, Radius::Uniform(r), r_big, g).unwrap(), g, 0.0).unwrap();
+        let phi = zhu_bridson_particles(&p, Radius::Uniform(r), r_big).unwrap();
+        let index = PointIndex::new(&p, 1.2 * d);
+        let near: Vec<bool> = p
+            .iter()
+            .zip(&phi)
+            .map(|(q, &f)| {
+                let mut nb = 0;
+                index.for_each_within(*q, 1.2 * d, |_, _| nb += 1);
+                f > -0.42 * d || nb < 5
+            })
+            .collect();
+        let nb = narrowband_isolines(&p, &vec![-r; p.len()], &near, r_big, r_big + g.dx, g, 0.0, 0.0).unwrap();
+        assert!(nb.tiles < nb.tiles_total, "{} of {} tiles", nb.tiles, nb.tiles_total);
+        let count = |ls: &[Polyline]| ls.iter().map(|l| l.len()).sum::<usize>();
+        assert_eq!(nb.lines.len(), full.len());
+        assert_eq!(count(&nb.lines), count(&full));
+        // The same vertices (to rounding; loops may start elsewhere, and repeat their start).
+        let mut a: Vec<[f64; 2]> = nb.lines.iter().flatten().copied().collect();
+        let mut b: Vec<[f64; 2]> = full.iter().flatten().copied().collect();
+        let key = |q: &[f64; 2]| ((q[0] * 1e7).round() as i64, (q[1] * 1e7).round() as i64);
+        a.sort_by_key(key);
+        b.sort_by_key(key);
+        a.dedup_by_key(|q| key(q));
+        b.dedup_by_key(|q| key(q));
+        assert_eq!(a.len(), b.len());
+        for (u, v) in a.iter().zip(&b) {
+            assert!(
+                (u[0] - v[0]).abs() < 1e-9 && (u[1] - v[1]).abs() < 1e-9,
+                "{u:?} vs {v:?}"
+            );
+        }
+        // Nothing gated: nothing evaluated, no lines.
+        let none =
+            narrowband_isolines(&p, &vec![-r; p.len()], &vec![false; p.len()], r_big, 0.03, g, 0.0, 0.0).unwrap();
+        assert_eq!((none.tiles, none.nodes, none.lines.len()), (0, 0, 0));
     }
 }

@@ -168,3 +168,61 @@ pub fn narrowband_grid<'py>(
         .into_pyarray(py);
     Ok((field, nb.band_nodes, nb.probes, nb.gated))
 }
+
+/// A C-contiguous (N, 2) array as points without a copy (a copy otherwise).
+fn points_view<'a>(a: &'a PyReadonlyArray2<f64>) -> PyResult<std::borrow::Cow<'a, [[f64; 2]]>> {
+    if a.as_array().ncols() != 2 {
+        return Err(PyValueError::new_err(format!(
+            "positions must have shape (N, 2), got {:?}",
+            a.as_array().shape()
+        )));
+    }
+    match a.as_slice() {
+        Ok(flat) => {
+            // SAFETY: `[f64; 2]` has the size and alignment of two `f64`s, and `flat` holds
+            // an even number of them (two columns), so this reinterprets the same memory.
+            let pts = unsafe { std::slice::from_raw_parts(flat.as_ptr() as *const [f64; 2], flat.len() / 2) };
+            Ok(std::borrow::Cow::Borrowed(pts))
+        }
+        Err(_) => Ok(std::borrow::Cow::Owned(points(a)?)),
+    }
+}
+
+/// Narrow-band isolines (DESIGN §7) computed tile by tile around the particles with `near`:
+/// returns `(lines, tiles, tiles_total, nodes, gated, indexed)`.
+#[pyfunction]
+#[pyo3(signature = (positions, values, near, r_big, band, origin, dx, shape, offset=0.0, level=0.0))]
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+pub fn narrowband_isolines<'py>(
+    py: Python<'py>,
+    positions: PyReadonlyArray2<'py, f64>,
+    values: PyReadonlyArray1<'py, f64>,
+    near: PyReadonlyArray1<'py, bool>,
+    r_big: f64,
+    band: f64,
+    origin: (f64, f64),
+    dx: f64,
+    shape: (usize, usize),
+    offset: f64,
+    level: f64,
+) -> PyResult<(Vec<Bound<'py, PyArray2<f64>>>, usize, usize, usize, usize, usize)> {
+    let pts = points_view(&positions)?;
+    let values = values.as_slice()?;
+    let near = near.as_slice()?;
+    let g = grid(origin, dx, shape);
+    let nb = py.detach(|| {
+        guard(|| isotrack_core::narrowband::narrowband_isolines(&pts, values, near, r_big, band, g, offset, level))
+    })?;
+    let lines = nb
+        .lines
+        .into_iter()
+        .map(|l| {
+            let k = l.len();
+            let flat: Vec<f64> = l.into_iter().flatten().collect();
+            numpy::ndarray::Array2::from_shape_vec((k, 2), flat)
+                .expect("k x 2")
+                .into_pyarray(py)
+        })
+        .collect();
+    Ok((lines, nb.tiles, nb.tiles_total, nb.nodes, nb.gated, nb.indexed))
+}
