@@ -108,13 +108,21 @@ impl CellGrid {
     /// point `(x, y)`: the 3×3 block of cells around it, row by row.
     #[inline(always)]
     pub fn neighbour_ranges(&self, x: f64, y: f64) -> NeighbourRanges {
+        self.ranges_within(x, y, 1)
+    }
+
+    /// The slot ranges of the `(2·reach + 1)²` cells around the point, row by row (`reach` ≤ 2):
+    /// with cells of side `h / reach` they hold every point within `h`.
+    #[inline(always)]
+    pub fn ranges_within(&self, x: f64, y: f64, reach: usize) -> NeighbourRanges {
+        debug_assert!(reach <= 2);
         let (cx, cy) = self.cell_xy(x, y);
-        let x0 = cx.saturating_sub(1);
-        let x1 = (cx + 1).min(self.nx - 1);
-        let y0 = cy.saturating_sub(1);
-        let y1 = (cy + 1).min(self.ny - 1);
+        let x0 = cx.saturating_sub(reach);
+        let x1 = (cx + reach).min(self.nx - 1);
+        let y0 = cy.saturating_sub(reach);
+        let y1 = (cy + reach).min(self.ny - 1);
         let mut r = NeighbourRanges {
-            ranges: [(0, 0); 3],
+            ranges: [(0, 0); 5],
             len: 0,
         };
         for row in y0..=y1 {
@@ -127,10 +135,11 @@ impl CellGrid {
     }
 }
 
-/// Up to three slot ranges `[a, b)` returned by [`CellGrid::neighbour_ranges`].
+/// Up to five slot ranges `[a, b)` (one per cell row) returned by
+/// [`CellGrid::neighbour_ranges`] and [`CellGrid::ranges_within`].
 #[derive(Clone, Copy, Debug)]
 pub struct NeighbourRanges {
-    pub ranges: [(u32, u32); 3],
+    pub ranges: [(u32, u32); 5],
     pub len: usize,
 }
 

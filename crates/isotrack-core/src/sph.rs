@@ -34,6 +34,8 @@ use rayon::prelude::*;
 /// Particles per chunk of the neighbour-list pass (fixed, so results do not depend on the
 /// thread count).
 const CHUNK: usize = 512;
+/// Cells per support radius of the fluid neighbour grid.
+const FLUID_REACH: usize = 2;
 /// CFL number: `dt ≤ CFL · h / (c + v_max)`.
 pub const CFL: f64 = 0.15;
 /// Velocity-blend time of a drag, s: particles reach the drag velocity in about this time.
@@ -151,10 +153,12 @@ impl Simulation {
         let kernels = Kernels::new(params.h as f32);
         let boundary = Boundary::new(&params, &scene.obstacles);
         let margin = 2.0 * params.h;
+        // Cells of side h/2 scanned 5×5: 6.25 h² of candidates per particle instead of 9 h²
+        // with h-cells scanned 3×3 (the scan costs per candidate, branch-free).
         let grid = CellGrid::covering(
             [params.domain_min[0] - margin, params.domain_min[1] - margin],
             [params.domain_max[0] + margin, params.domain_max[1] + margin],
-            params.h,
+            params.h / FLUID_REACH as f64,
         );
         let n = x0.len();
         let x: Vec<[f32; 2]> = x0.iter().map(|q| [q[0] as f32, q[1] as f32]).collect();
@@ -397,7 +401,7 @@ impl Simulation {
                     // list grows only by the accepted ones (about a third), so the loop has
                     // no data-dependent branch to mispredict. `(h² − r²)₊³` sums the poly6
                     // density; the particle itself (r = 0) gives the self term.
-                    let rg = grid.neighbour_ranges(xi[0] as f64, xi[1] as f64);
+                    let rg = grid.ranges_within(xi[0] as f64, xi[1] as f64, FLUID_REACH);
                     let (fl, w_sum) = scan(&mut lists.fluid, x, &rg, xi, h2, i as u32);
                     nnb[k] = fl;
                     let mut dens = m_w * w_sum;
