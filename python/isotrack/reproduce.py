@@ -56,6 +56,28 @@ PRESETS = {
 }
 
 
+#: The paper's Table 2, validation loss per excluded feature (as the issue transcribes it).
+PAPER_TABLE2 = {"x": 1.0543e-5, "y": 1.7174e-5, "p": 5.9174e-5, "rho": 7e-4, "N": 1.2354e-5,
+                "none": 1.2686e-5}
+
+
+def _ablation_ranking(csv_path: Path) -> str:
+    """Which excluded feature raises the validation loss most, here and in the paper."""
+    import csv
+
+    if not csv_path.exists():
+        return ""
+    with open(csv_path) as fh:
+        rows = {r["excluded"]: float(r["val_loss"]) for r in csv.DictReader(fh)}
+    if "none" not in rows:
+        return ""
+    ours = sorted((k for k in rows if k != "none"), key=rows.get, reverse=True)
+    paper = sorted((k for k in PAPER_TABLE2 if k != "none"), key=PAPER_TABLE2.get, reverse=True)
+    rel = ", ".join(f"{k} {rows[k] / rows['none']:.2f}x" for k in ours)
+    return (f"Here, validation loss relative to all features, largest first: {rel}. Order of "
+            f"harm here: {' > '.join(ours)}; in the paper: {' > '.join(paper)}.")
+
+
 def _done(path: Path) -> bool:
     return path.exists() and path.stat().st_size > 0
 
@@ -152,8 +174,37 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
 
     step("report")
     log["finished"] = time.time()
-    (out / "reproduce_log.json").write_text(json.dumps(log, indent=1, default=str))
+    # Keep earlier (interrupted or resumed) runs: the step that did the work is in one of them.
+    log_path = out / "reproduce_log.json"
+    runs_log = []
+    if log_path.exists():
+        try:
+            prev = json.loads(log_path.read_text())
+            runs_log = prev.get("runs", [prev] if "steps" in prev else [])
+        except (json.JSONDecodeError, AttributeError):
+            runs_log = []
+    runs_log.append(log)
+    tmp = log_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"runs": runs_log}, indent=1, default=str))
+    tmp.replace(log_path)
     return write_report(out, summaries, info)
+
+
+def step_durations(log_path: Path) -> dict:
+    """Seconds per step, the longest over the logged runs (a resumed run skips done steps)."""
+    if not log_path.exists():
+        return {}
+    try:
+        runs_log = json.loads(log_path.read_text()).get("runs", [])
+    except (json.JSONDecodeError, AttributeError):
+        return {}
+    out: dict[str, float] = {}
+    for run in runs_log:
+        steps = list(run.get("steps", {}).items())
+        ends = [t for _, t in steps[1:]] + [run.get("finished", steps[-1][1] if steps else 0)]
+        for (name, t0), t1 in zip(steps, ends, strict=True):
+            out[name] = max(out.get(name, 0.0), float(t1) - float(t0))
+    return out
 
 
 def _attr(run: Path, key: str):
@@ -247,20 +298,33 @@ def write_report(out: Path, summaries: dict, info: dict) -> Path:
           f"Preset and settings: see `reproduce_log.json`. Dataset: {info.get('samples')} samples "
           f"from scenes {info.get('scenes')} (train {info.get('n_train')}, validation "
           f"{info.get('n_val')}).", ""]
+    durations = step_durations(out / "reproduce_log.json")
+    if durations:
+        md += ["Wall time of each step (s; of the run that did the work, when resumed): "
+               + ", ".join(f"{k} {v:.0f}" for k, v in durations.items())
+               + f"; total {sum(durations.values()):.0f}.", ""]
     md += ["## Feature correlation (paper Fig. 3)", "",
            "Claim: density and neighbour count correlate strongly with the level set; x least.",
            "", "![correlation](features/correlation.png)", ""]
     if (out / "features" / "correlation.csv").exists():
         md += ["```", (out / "features" / "correlation.csv").read_text().strip(), "```", ""]
+    def tr(v, key, default=float("nan")):
+        t = v["training"]
+        return t.get(key, default) if isinstance(t, dict) else default
+
     md += ["## Models (paper §4)", "",
            _table([{"model": k, "bytes": v["bytes"], "offset_c_d": v["offset_c_d"],
-                    "val_loss": v["training"].get("val_loss", float("nan")) if isinstance(
-                        v["training"], dict) else float("nan"),
-                    "epochs": v["training"].get("epochs_run", "") if isinstance(
-                        v["training"], dict) else ""}
+                    "samples": tr(v, "n_train", ""), "train_loss": tr(v, "train_loss"),
+                    "val_loss": tr(v, "val_loss"),
+                    "val_rmse_mm": 1e3 * tr(v, "val_rmse_m"),
+                    "epochs": tr(v, "epochs_run", ""), "best": tr(v, "best_epoch", ""),
+                    "wall_s": tr(v, "duration_s")}
                    for k, v in summaries.items()],
-                  [("model", "model"), ("bytes", "file bytes"), ("offset_c_d", "offset c (d)"),
-                   ("val_loss", "val loss (std.)"), ("epochs", "epochs")], ".4g"),
+                  [("model", "model"), ("bytes", "file bytes"), ("samples", "training rows"),
+                   ("train_loss", "train loss (std.)"), ("val_loss", "val loss (std.)"),
+                   ("val_rmse_mm", "val RMSE (mm)"), ("epochs", "epochs run"),
+                   ("best", "best epoch"), ("wall_s", "wall time (s)"),
+                   ("offset_c_d", "offset c (d)")], ".4g"),
            "Claim: the proposed model file is under 30 kB.", ""]
     for a in summaries:
         if (out / "models" / f"{a}.loss.png").exists():
@@ -269,6 +333,9 @@ def write_report(out: Path, summaries: dict, info: dict) -> Path:
            "Claim: removing density raises the loss most; removing x changes it least.", ""]
     if (out / "ablation" / "ablation.md").exists():
         md += [(out / "ablation" / "ablation.md").read_text(), "",
+               "The paper's Table 2 (validation loss; OCR uncertain for some exponents, units "
+               "unstated): " + ", ".join(f"{k} {v:.4g}" for k, v in PAPER_TABLE2.items())
+               + ". " + _ablation_ranking(out / "ablation" / "ablation.csv"), "",
                "![ablation](ablation/ablation_curves.png)", ""]
     md += ["## Evaluation on the five test scenes (paper §5, Fig. 7–18)", "",
            "Claims: the proposed model tracks the surface in every scene with no accumulating "
