@@ -7,6 +7,8 @@ use rayon::prelude::*;
 
 /// Rows per block: activations of the widest layer stay in L2.
 const BLOCK: usize = 256;
+/// Fewest rows the fused kernel splits across threads.
+const PAR_MIN_ROWS: usize = 4096;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Activation {
@@ -119,9 +121,10 @@ impl Mlp {
             let x = &x[blk * BLOCK * nin..(blk * BLOCK + out.len()) * nin];
             k.rows(x, out);
         };
-        // On the calling thread when there is nothing to split or no one to split with: a
-        // hand-off to a one-thread pool costs a wake-up per call.
-        if out.len() <= BLOCK || rayon::current_num_threads() == 1 {
+        // On the calling thread when there is little to split or no one to split with: a
+        // hand-off to the pool costs wake-ups (measured, 2 cores: 2 threads give 1.1x at 1.5k
+        // rows in a tight loop and less when the pool has gone to sleep; 1.5x at 10k).
+        if out.len() < PAR_MIN_ROWS || rayon::current_num_threads() == 1 {
             out.chunks_mut(BLOCK).enumerate().for_each(run);
         } else {
             out.par_chunks_mut(BLOCK).enumerate().for_each(run);
