@@ -387,8 +387,9 @@ mod tests {
         v
     }
 
-    #[test]
-    fn band_around_surface_particles_reproduces_the_full_grid_signs_and_values() {
+    /// The particles, `(r, R)`, a d/2 grid and the gate: the particle's own φ (surface layers
+    /// are above −0.4 d) or few neighbours.
+    fn gated_scene() -> (Vec<[f64; 2]>, f64, f64, GridSpec, Vec<bool>) {
         let d = 0.01;
         let p = particles(d);
         let (r, r_big) = (0.5 * d, 2.0 * d);
@@ -398,9 +399,7 @@ mod tests {
             ny: 200,
             nx: 220,
         };
-        let full = zhu_bridson_grid(&p, Radius::Uniform(r), r_big, g).unwrap();
         let phi = zhu_bridson_particles(&p, Radius::Uniform(r), r_big).unwrap();
-        // Gate: the particle's own φ (surface layers are above −0.4 d) or few neighbours.
         let index = PointIndex::new(&p, 1.2 * d);
         let near: Vec<bool> = p
             .iter()
@@ -411,6 +410,13 @@ mod tests {
                 f > -0.42 * d || nb < 5
             })
             .collect();
+        (p, r, r_big, g, near)
+    }
+
+    #[test]
+    fn band_around_surface_particles_reproduces_the_full_grid_signs_and_values() {
+        let (p, r, r_big, g, near) = gated_scene();
+        let full = zhu_bridson_grid(&p, Radius::Uniform(r), r_big, g).unwrap();
         let value = vec![-r; p.len()];
         let nb = narrowband_grid(&p, &value, &near, r_big, r_big + g.dx, g, 0.0).unwrap();
         assert!(nb.band_nodes < full.len() / 3, "{} of {}", nb.band_nodes, full.len());
@@ -454,27 +460,8 @@ mod tests {
     #[test]
     fn tiled_band_isolines_equal_the_full_grid_isolines() {
         use crate::contour::isolines;
-        let d = 0.01;
-        let p = particles(d);
-        let (r, r_big) = (0.5 * d, 2.0 * d);
-        let g = GridSpec {
-            origin: [0.0, 0.0],
-            dx: d / 2.0,
-            ny: 200,
-            nx: 220,
-        };
+        let (p, r, r_big, g, near) = gated_scene();
         let full = isolines(&zhu_bridson_grid(&p, Radius::Uniform(r), r_big, g).unwrap(), g, 0.0).unwrap();
-        let phi = zhu_bridson_particles(&p, Radius::Uniform(r), r_big).unwrap();
-        let index = PointIndex::new(&p, 1.2 * d);
-        let near: Vec<bool> = p
-            .iter()
-            .zip(&phi)
-            .map(|(q, &f)| {
-                let mut nb = 0;
-                index.for_each_within(*q, 1.2 * d, |_, _| nb += 1);
-                f > -0.42 * d || nb < 5
-            })
-            .collect();
         let nb = narrowband_isolines(&p, &vec![-r; p.len()], &near, r_big, r_big + g.dx, g, 0.0, 0.0).unwrap();
         assert!(nb.tiles < nb.tiles_total, "{} of {} tiles", nb.tiles, nb.tiles_total);
         let count = |ls: &[Polyline]| ls.iter().map(|l| l.len()).sum::<usize>();
