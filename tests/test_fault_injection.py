@@ -23,7 +23,9 @@ import h5py
 import numpy as np
 import pytest
 
-SIM_ARGS = ["dam_break", "--spacing", "0.04", "--frames", "400", "--quiet"]
+# Long enough that the kill lands midway with margin (a frame of this run takes a few ms).
+SIM_FRAMES = 1000
+SIM_ARGS = ["dam_break", "--spacing", "0.04", "--frames", str(SIM_FRAMES), "--quiet"]
 SIM_DATASETS = ("positions", "velocities", "density", "pressure", "neighbors", "phi", "active",
                 "time", "boundary")
 
@@ -85,7 +87,7 @@ def test_simulate_killed_midway_is_readable_and_resumes_exactly(tmp_path, refere
     out = tmp_path / "run.h5"
     proc = subprocess.Popen(_cli("simulate", *SIM_ARGS, "--out", out), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    # The empty layout appears atomically; then frames follow at ~30 ms each.
+    # The empty layout appears atomically; then frames follow every few milliseconds.
     _wait_for(out.exists, 60, "the output file", proc)
     _wait_for(lambda: _completed(out) >= 3, 60, "three frames", proc)
     if proc.poll() is not None:
@@ -99,7 +101,7 @@ def test_simulate_killed_midway_is_readable_and_resumes_exactly(tmp_path, refere
     else:
         assert rc == -signal.SIGKILL
     data, done = _read_sim(out)  # must open and read without error
-    assert 0 < done < 400, done
+    assert 0 < done < SIM_FRAMES, done
     ref, _ = _read_sim(reference_run)
     for k in SIM_DATASETS:
         if k == "boundary":
@@ -108,7 +110,7 @@ def test_simulate_killed_midway_is_readable_and_resumes_exactly(tmp_path, refere
             np.testing.assert_array_equal(data[k][:done], ref[k][:done], err_msg=k)
     _run("simulate", *SIM_ARGS, "--out", out, "--resume")
     data, done = _read_sim(out)
-    assert done == 400
+    assert done == SIM_FRAMES
     for k in SIM_DATASETS:
         np.testing.assert_array_equal(data[k], ref[k], err_msg=k)
 
