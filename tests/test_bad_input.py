@@ -21,20 +21,13 @@ import h5py
 import isotrack
 import numpy as np
 import pytest
+from conftest import TINY_SCENE
 from isotrack.modelfile import expected_shapes, save_model
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = ROOT / "docs" / "bad_input.md"
 
-TINY = """name = "tiny"
-spacing = 0.04
-frames = 8
-[domain]
-min = [0.0, 0.0]
-max = [1.0, 0.6]
-[[fluid]]
-rect = { min = [0.0, 0.0], max = [0.3, 0.4] }
-"""
+TINY = TINY_SCENE.lstrip()  # conftest's tiny scene; line numbers as in docs/bad_input.md
 # Scenes whose lattice work is huge although the fluid itself is small (issue 8 findings).
 HUGE_DOMAIN = TINY.replace("max = [1.0, 0.6]", "max = [1000.0, 1000.0]").replace(
     "spacing = 0.04", "spacing = 0.001").replace("max = [0.3, 0.4]", "max = [0.05, 0.05]")

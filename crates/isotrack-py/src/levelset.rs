@@ -37,7 +37,7 @@ pub fn zhu_bridson_particles<'py>(
     r_big: f64,
     radius_array: Option<PyReadonlyArray1<'py, f64>>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-    let pts = points(&positions)?;
+    let pts = points_view(&positions)?;
     let radii: Option<Vec<f64>> = radius_array.map(|a| a.as_array().to_vec());
     let out = py.detach(|| {
         guard(|| {
@@ -63,7 +63,7 @@ pub fn zhu_bridson_grid<'py>(
     shape: (usize, usize),
     radius_array: Option<PyReadonlyArray1<'py, f64>>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let pts = points(&positions)?;
+    let pts = points_view(&positions)?;
     let radii: Option<Vec<f64>> = radius_array.map(|a| a.as_array().to_vec());
     let g = grid(origin, dx, shape);
     let out = py.detach(|| {
@@ -94,7 +94,7 @@ pub fn reconstruct_grid<'py>(
     method: &str,
     tau: f64,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let pts = points(&positions)?;
+    let pts = points_view(&positions)?;
     let phi = phi.as_array().to_vec();
     let method = match method {
         "centroid" => Method::Centroid,
@@ -156,13 +156,12 @@ pub fn narrowband_grid<'py>(
     shape: (usize, usize),
     offset: f64,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, usize, usize, usize)> {
-    let pts = points(&positions)?;
-    let values = values.as_array().to_vec();
-    let near = near.as_array().to_vec();
+    let pts = points_view(&positions)?;
+    let values = values.as_slice()?;
+    let near = near.as_slice()?;
     let g = grid(origin, dx, shape);
-    let nb = py.detach(|| {
-        guard(|| isotrack_core::narrowband::narrowband_grid(&pts, &values, &near, r_big, band, g, offset))
-    })?;
+    let nb =
+        py.detach(|| guard(|| isotrack_core::narrowband::narrowband_grid(&pts, values, near, r_big, band, g, offset)))?;
     let field = numpy::ndarray::Array2::from_shape_vec(shape, nb.field)
         .expect("shape checked")
         .into_pyarray(py);
