@@ -178,14 +178,16 @@ def test_toggles_hide_and_show_each_isoline(page):
 
 
 def test_switching_scene_restarts_the_frame_counter(page, live):
-    page.wait_for_function("() => window.isotrackStats.frame >= 5", timeout=20000)
+    page.wait_for_function("() => window.isotrackStats.frame >= 20", timeout=20000)
     s0 = stats(page)
     page.select_option("#scene", "dam_break")
-    page.wait_for_function(
-        f"() => window.isotrackStats.epoch > {s0['epoch']} && window.isotrackStats.scene === "
-        "'dam_break'", timeout=15000)
+    # The frame counter as first seen (polled every animation frame) after the switch: the
+    # new scene's frames keep coming, so a later read could pass the old count again.
+    first = page.wait_for_function(
+        f"() => {{ const s = window.isotrackStats; return s.epoch > {s0['epoch']} && "
+        "s.scene === 'dam_break' ? {frame: s.frame} : null; }", timeout=15000).json_value()
     s1 = stats(page)
-    assert s1["frame"] < s0["frame"], "frame counter restarts on a scene switch"
+    assert first["frame"] < s0["frame"], "frame counter restarts on a scene switch"
     assert s1["n"] != s0["n"] and session_state(live)["scene"] == "dam_break"
     page.select_option("#color", "phi")
     page.wait_for_function("() => window.isotrackStats.frame >= 12", timeout=20000)
