@@ -54,8 +54,9 @@ impl Mlp {
     /// `out[r] = net((x[r] − mean)·scale)` for row-major `x` of shape `(out.len(), layers[0])`.
     ///
     /// Two-hidden-layer nets of widths 64 and 32 with at most 8 inputs (the proposed
-    /// architecture) take a fused per-row kernel (weights transposed, activations in
-    /// registers, AVX2+FMA when the CPU has it); others take blocked `sgemm`. Results agree
+    /// architecture) take a fused kernel, chosen at run time: AVX-512 with rows in the
+    /// vector lanes, else a per-row kernel (weights transposed, AVX2+FMA when the CPU has
+    /// it); others take blocked `sgemm`. Results agree
     /// with an exact evaluation to f32 rounding (the summation order differs by path).
     pub fn forward(&self, x: &[f32], mean: &[f32], scale: &[f32], out: &mut [f32]) {
         if self.layers.len() == 4 && self.layers[1] == 64 && self.layers[2] == 32 && self.layers[0] <= 8 {
@@ -84,21 +85,28 @@ impl Mlp {
         let slope = self.slope();
         // Transposed weights (in, out); the input standardisation folded into layer 0:
         // W0·((x − mean)·scale) + b0 = (W0·diag(scale))·x + (b0 − W0·diag(scale)·mean).
+        let mut w0 = [[0.0f32; 8]; H1];
         let mut w0t = [[0.0f32; H1]; 8];
         let mut b0 = [0.0f32; H1];
         for o in 0..H1 {
             let mut b = self.biases[0][o];
             for c in 0..nin {
                 let w = self.weights[0][o * nin + c] * scale[c];
+                w0[o][c] = w;
                 w0t[c][o] = w;
                 b -= w * mean[c];
             }
             b0[o] = b;
         }
-        let mut w1t = vec![[0.0f32; H2]; H1];
-        for o in 0..H2 {
-            for c in 0..H1 {
-                w1t[c][o] = self.weights[1][o * H1 + c];
+        // The AVX-512 kernel reads layer 1 in its stored (out, in) order; the others want it
+        // transposed (built per call: 8 KB, negligible beside the rows).
+        let mut w1t = Vec::new();
+        if !(kernel == Kernel::Avx512 && H1 == 64 && H2 == 32) {
+            w1t = vec![[0.0f32; H2]; H1];
+            for o in 0..H2 {
+                for c in 0..H1 {
+                    w1t[c][o] = self.weights[1][o * H1 + c];
+                }
             }
         }
         let mut b1 = [0.0f32; H2];
@@ -108,8 +116,10 @@ impl Mlp {
         let b2 = self.biases[2][0];
         let k = Fused {
             nin,
+            w0: &w0,
             w0t: &w0t,
             b0: &b0,
+            w1: &self.weights[1],
             w1t: &w1t,
             b1: &b1,
             w2: &w2,
@@ -122,8 +132,8 @@ impl Mlp {
             k.rows(x, out);
         };
         // On the calling thread when there is little to split or no one to split with: a
-        // hand-off to the pool costs wake-ups (measured, 2 cores: 2 threads give 1.1x at 1.5k
-        // rows in a tight loop and less when the pool has gone to sleep; 1.5x at 10k).
+        // hand-off costs wake-ups (measured, 2 cores, 1.5k rows: 52 µs inline; 85 µs with the
+        // second half on a pool thread; far worse on a dedicated one-thread pool).
         if out.len() < PAR_MIN_ROWS || rayon::current_num_threads() == 1 {
             out.chunks_mut(BLOCK).enumerate().for_each(run);
         } else {
@@ -215,8 +225,12 @@ impl Kernel {
 /// The fused 2-hidden-layer kernel's prepared weights.
 struct Fused<'a, const H1: usize, const H2: usize> {
     nin: usize,
+    /// Layer 0 with the standardisation folded in, (out, in) and transposed (in, out).
+    w0: &'a [[f32; 8]; H1],
     w0t: &'a [[f32; H1]; 8],
     b0: &'a [f32; H1],
+    /// Layer 1, (out, in) as stored, and transposed (empty for the AVX-512 kernel).
+    w1: &'a [f32],
     w1t: &'a [[f32; H2]],
     b1: &'a [f32; H2],
     w2: &'a [f32; H2],
@@ -245,67 +259,85 @@ impl<const H1: usize, const H2: usize> Fused<'_, H1, H2> {
         self.rows_generic::<true>(x, out)
     }
 
-    /// Eight rows at a time with 512-bit registers: layer 1 row by row into an L1 buffer,
-    /// then layer 2 with the 8 × 32 accumulators in 16 registers, each weight row loaded
-    /// once per 8 rows and each activation broadcast from memory, so the loop is bound by
-    /// the FMA units rather than by loads. Only for H1 = 64, H2 = 32.
+    /// Rows in the lanes of 512-bit registers, 32 rows (two registers) at a time, so every
+    /// FMA does useful work and the output needs no horizontal sum: inputs gathered into
+    /// columns; layer 0 four outputs at a time into an L1 buffer of 64 × 2 registers; layer 1
+    /// eight outputs at a time (16 accumulators; per input two activation loads and eight
+    /// weight broadcasts feed 16 FMAs, so the loop is bound by the FMA units), each finished
+    /// output folded straight into the 1-output layer. Only for H1 = 64, H2 = 32.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn rows_avx512(&self, x: &[f32], out: &mut [f32]) {
         use std::arch::x86_64::*;
-        const R: usize = 8;
+        const G: usize = 32;
         let nin = self.nin;
         let slope = _mm512_set1_ps(self.slope);
         let leaky = |v: __m512| _mm512_max_ps(v, _mm512_mul_ps(v, slope));
-        let w0 = |c: usize, q: usize| _mm512_loadu_ps(self.w0t[c].as_ptr().add(16 * q));
-        let b0: [__m512; 4] = std::array::from_fn(|q| _mm512_loadu_ps(self.b0.as_ptr().add(16 * q)));
-        let b1 = [
-            _mm512_loadu_ps(self.b1.as_ptr()),
-            _mm512_loadu_ps(self.b1.as_ptr().add(16)),
-        ];
-        let w2 = [
-            _mm512_loadu_ps(self.w2.as_ptr()),
-            _mm512_loadu_ps(self.w2.as_ptr().add(16)),
-        ];
-        let mut h1 = [[0.0f32; 64]; R];
-        let mut pad = [0.0f32; R * 8];
-        let mut res = [0.0f32; R];
-        for (blk, o) in out.chunks_mut(R).enumerate() {
+        let lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let stride = _mm512_mullo_epi32(lane, _mm512_set1_epi32(nin as i32));
+        let mut h1 = [[_mm512_setzero_ps(); 2]; 64];
+        let mut pad = [0.0f32; G * 8];
+        let w1 = self.w1.as_ptr();
+        for (blk, o) in out.chunks_mut(G).enumerate() {
             let rows = o.len();
-            let xb: &[f32] = if rows == R {
-                &x[blk * R * nin..(blk + 1) * R * nin]
+            let xb: *const f32 = if rows == G {
+                x[blk * G * nin..(blk + 1) * G * nin].as_ptr()
             } else {
-                pad[..rows * nin].copy_from_slice(&x[blk * R * nin..(blk * R + rows) * nin]);
-                pad[rows * nin..].iter_mut().for_each(|v| *v = 0.0);
-                &pad[..R * nin]
+                pad[..rows * nin].copy_from_slice(&x[blk * G * nin..(blk * G + rows) * nin]);
+                pad[rows * nin..G * nin].iter_mut().for_each(|v| *v = 0.0);
+                pad.as_ptr()
             };
-            for r in 0..R {
-                let mut acc = b0;
+            // Column c of rows 16g..16g+16: x[(16g + lane)·nin + c].
+            let mut xc = [[_mm512_setzero_ps(); 2]; 8];
+            for c in 0..nin {
+                for g in 0..2 {
+                    xc[c][g] = _mm512_i32gather_ps::<4>(stride, xb.add(16 * g * nin + c));
+                }
+            }
+            for ob in 0..16 {
+                let mut acc = [[_mm512_setzero_ps(); 2]; 4];
+                for j in 0..4 {
+                    let b = _mm512_set1_ps(self.b0[4 * ob + j]);
+                    acc[j] = [b, b];
+                }
                 for c in 0..nin {
-                    let a = _mm512_set1_ps(xb[r * nin + c]);
-                    for (q, v) in acc.iter_mut().enumerate() {
-                        *v = _mm512_fmadd_ps(a, w0(c, q), *v);
+                    for j in 0..4 {
+                        let w = _mm512_set1_ps(self.w0[4 * ob + j][c]);
+                        acc[j][0] = _mm512_fmadd_ps(w, xc[c][0], acc[j][0]);
+                        acc[j][1] = _mm512_fmadd_ps(w, xc[c][1], acc[j][1]);
                     }
                 }
-                for (q, v) in acc.iter().enumerate() {
-                    _mm512_storeu_ps(h1[r].as_mut_ptr().add(16 * q), leaky(*v));
+                for j in 0..4 {
+                    h1[4 * ob + j] = [leaky(acc[j][0]), leaky(acc[j][1])];
                 }
             }
-            let mut acc = [[b1[0], b1[1]]; R];
-            for c in 0..64 {
-                let wa = _mm512_loadu_ps(self.w1t[c].as_ptr());
-                let wb = _mm512_loadu_ps(self.w1t[c].as_ptr().add(16));
-                for r in 0..R {
-                    let a = _mm512_set1_ps(h1[r][c]);
-                    acc[r][0] = _mm512_fmadd_ps(a, wa, acc[r][0]);
-                    acc[r][1] = _mm512_fmadd_ps(a, wb, acc[r][1]);
+            let b2 = _mm512_set1_ps(self.b2);
+            let mut res = [b2, b2];
+            for ob in 0..4 {
+                let mut acc = [[_mm512_setzero_ps(); 2]; 8];
+                for j in 0..8 {
+                    let b = _mm512_set1_ps(self.b1[8 * ob + j]);
+                    acc[j] = [b, b];
+                }
+                for c in 0..64 {
+                    let (ha, hb) = (h1[c][0], h1[c][1]);
+                    for j in 0..8 {
+                        // SAFETY: (8·ob + j)·64 + c < 32·64 = w1.len() (checked in `Mlp::new`).
+                        let w = _mm512_set1_ps(*w1.add((8 * ob + j) * 64 + c));
+                        acc[j][0] = _mm512_fmadd_ps(w, ha, acc[j][0]);
+                        acc[j][1] = _mm512_fmadd_ps(w, hb, acc[j][1]);
+                    }
+                }
+                for j in 0..8 {
+                    let w = _mm512_set1_ps(self.w2[8 * ob + j]);
+                    res[0] = _mm512_fmadd_ps(w, leaky(acc[j][0]), res[0]);
+                    res[1] = _mm512_fmadd_ps(w, leaky(acc[j][1]), res[1]);
                 }
             }
-            for r in 0..R {
-                let v = _mm512_fmadd_ps(leaky(acc[r][0]), w2[0], _mm512_mul_ps(leaky(acc[r][1]), w2[1]));
-                res[r] = self.b2 + _mm512_reduce_add_ps(v);
-            }
-            o.copy_from_slice(&res[..rows]);
+            let mut tmp = [0.0f32; G];
+            _mm512_storeu_ps(tmp.as_mut_ptr(), res[0]);
+            _mm512_storeu_ps(tmp.as_mut_ptr().add(16), res[1]);
+            o.copy_from_slice(&tmp[..rows]);
         }
     }
 
@@ -438,7 +470,7 @@ mod tests {
             .collect();
         let m = Mlp::new(&layers, wb, Activation::LeakyRelu(0.01)).unwrap();
         let (mean, scale) = ([0.3f32, -0.2, 0.0, 1.0, 0.5], [1.0f32, 2.0, 0.5, 1.0, 1.5]);
-        for n in [1usize, 7, 8, 9, 256, 257, 1000] {
+        for n in [1usize, 7, 8, 9, 31, 33, 256, 257, 1000, 1500, 5000] {
             let x: Vec<f32> = (0..n * 5).map(|_| rnd() * 4.0).collect();
             let xs: Vec<f32> = x
                 .iter()

@@ -153,7 +153,12 @@ impl Model {
                 out.len()
             )));
         }
-        if let Some(i) = features.iter().position(|v| !v.is_finite()) {
+        // A branch-free scan (vectorised) first; the position only when it fails.
+        let all_finite = features.iter().fold(true, |ok, v| ok & v.is_finite());
+        if let Some(i) = (!all_finite)
+            .then(|| features.iter().position(|v| !v.is_finite()))
+            .flatten()
+        {
             return Err(Error::InvalidInput(format!(
                 "features must be finite; row {} has {}",
                 i / k,

@@ -37,9 +37,10 @@ impl Model {
             )));
         }
         let n = a.nrows();
-        let flat: Vec<f32> = match a.as_slice() {
-            Some(s) => s.to_vec(),
-            None => a.iter().copied().collect(),
+        // Borrowed when C-contiguous (the Python wrapper makes it so), else copied.
+        let flat: std::borrow::Cow<[f32]> = match a.as_slice() {
+            Some(s) => std::borrow::Cow::Borrowed(s),
+            None => std::borrow::Cow::Owned(a.iter().copied().collect()),
         };
         let mut out = vec![0.0f32; n];
         py.detach(|| guard(|| self.inner.predict_into(&flat, &mut out)))?;
