@@ -76,15 +76,19 @@ def test_same_seed_gives_identical_files(tmp_path):
 
 
 def test_thread_count_does_not_change_results(tmp_path):
+    # 0.014 m gives about 3 100 particles: above SERIAL_MAX, so two threads really split
+    # the passes (a small scene runs on one thread whatever the pool).
     outs = []
     for threads in ("1", "2"):
         env = dict(os.environ, RAYON_NUM_THREADS=threads)
         out = tmp_path / f"t{threads}.h5"
-        r = run_cli("simulate", "dam_break", "--frames", 5, "--out", out, "--quiet", env=env)
+        r = run_cli("simulate", "dam_break", "--frames", 4, "--spacing", 0.014, "--out", out,
+                    "--quiet", env=env)
         assert r.returncode == 0, r.stderr
         outs.append(_datasets(out)[0])
+    assert outs[0]["positions"].shape[1] > 2048
     for k in outs[0]:
-        np.testing.assert_allclose(outs[0][k], outs[1][k], rtol=1e-6, atol=1e-6)
+        np.testing.assert_array_equal(outs[0][k], outs[1][k], err_msg=k)
 
 
 def test_hdf5_layout_matches_the_contract(tmp_path):
