@@ -101,9 +101,7 @@ def isolines(field, origin, dx, level=0.0) -> list[np.ndarray]:
         raise TypeError(f"field must be float32 or float64, got dtype {f.dtype}")
     if f.ndim != 2:
         raise ValueError(f"field must be 2-D (ny, nx), got shape {f.shape}")
-    if not np.isfinite(f).all():
-        raise ValueError("field contains NaN" if np.isnan(f).any()
-                         else "field must be finite (it contains inf)")
+    # NaN and inf are rejected in Rust, in the contouring's own parallel pass.
     o, d, _ = grid_args(origin, dx, f.shape if f.size else (1, 1))
     lv = float(level)
     if not np.isfinite(lv):

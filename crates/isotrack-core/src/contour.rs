@@ -83,30 +83,49 @@ pub(crate) fn cell_row_segments(
     level: f64,
     mut emit: impl FnMut(u64, u64),
 ) {
-    for l in 0..r0.len().saturating_sub(1) {
-        let (a, b, c, d) = (r0[l], r0[l + 1], r1[l + 1], r1[l]);
-        let case = (a < level) as usize
-            | ((b < level) as usize) << 1
-            | ((c < level) as usize) << 2
-            | ((d < level) as usize) << 3;
-        if case == 0 || case == 15 {
-            continue;
+    // Cases of 64 cells at a time in a branch-free (vectorised) pass; most blocks have no
+    // crossing at all and are skipped without a per-cell branch.
+    const B: usize = 64;
+    let n = r0.len().saturating_sub(1);
+    let r1 = &r1[..r0.len()];
+    let mut cases = [0u8; B];
+    let mut l0 = 0;
+    while l0 < n {
+        let m = (n - l0).min(B);
+        let (a, b) = (&r0[l0..l0 + m], &r0[l0 + 1..l0 + m + 1]);
+        let (d, c) = (&r1[l0..l0 + m], &r1[l0 + 1..l0 + m + 1]);
+        for t in 0..m {
+            cases[t] = (a[t] < level) as u8
+                | ((b[t] < level) as u8) << 1
+                | ((c[t] < level) as u8) << 2
+                | ((d[t] < level) as u8) << 3;
         }
-        let segs: &[(u8, u8)] = match case {
-            5 | 10 => {
-                let centre_inside = (a + b + c + d) * 0.25 < level;
-                // Inside corners connect through the centre when it is inside too.
-                match (case, centre_inside) {
-                    (5, true) | (10, false) => &[(0, 1), (2, 3)],
-                    _ => &[(3, 0), (1, 2)],
+        // (case + 1) & 14 is zero exactly for cases 0 and 15.
+        let crossed = cases[..m].iter().fold(0u8, |acc, &k| acc | ((k + 1) & 14));
+        if crossed != 0 {
+            for t in 0..m {
+                let case = cases[t] as usize;
+                if case == 0 || case == 15 {
+                    continue;
+                }
+                let segs: &[(u8, u8)] = match case {
+                    5 | 10 => {
+                        let centre_inside = (a[t] + b[t] + c[t] + d[t]) * 0.25 < level;
+                        // Inside corners connect through the centre when it is inside too.
+                        match (case, centre_inside) {
+                            (5, true) | (10, false) => &[(0, 1), (2, 3)],
+                            _ => &[(3, 0), (1, 2)],
+                        }
+                    }
+                    _ => SEGMENTS[case],
+                };
+                let i = i_base + l0 + t;
+                for &(e0, e1) in segs {
+                    emit(edge_id(e0, j, i, nx, ny), edge_id(e1, j, i, nx, ny));
                 }
             }
-            _ => SEGMENTS[case],
-        };
-        let i = i_base + l;
-        for &(e0, e1) in segs {
-            emit(edge_id(e0, j, i, nx, ny), edge_id(e1, j, i, nx, ny));
         }
+        l0 += m;
     }
 }
 
@@ -148,27 +167,46 @@ pub fn isolines(field: &[f64], grid: GridSpec, level: f64) -> Result<Vec<Polylin
     if !level.is_finite() {
         return Err(invalid("level must be finite"));
     }
-    if let Some(k) = field.iter().position(|v| v.is_nan()) {
-        return Err(invalid(format!(
-            "field contains NaN at node ({}, {})",
-            k / grid.nx,
-            k % grid.nx
-        )));
-    }
     let (nx, ny) = (grid.nx, grid.ny);
+    // Non-finite values are looked for row by row in the same parallel pass (a row is in
+    // cache right after its cells are scanned), with a branch-free fold; their position only
+    // when there is one.
+    let has_bad = |row: &[f64]| row.iter().fold(false, |acc, v| acc | !v.is_finite());
+    let bad_error = || {
+        let k = field.iter().position(|v| !v.is_finite()).unwrap_or(0);
+        let (j, i) = (k / nx, k % nx);
+        if field[k].is_nan() {
+            invalid(format!("field contains NaN at node ({j}, {i})"))
+        } else {
+            invalid(format!("field must be finite (it contains inf at node ({j}, {i}))"))
+        }
+    };
     if nx < 2 || ny < 2 {
-        return Ok(Vec::new());
+        return if has_bad(field) {
+            Err(bad_error())
+        } else {
+            Ok(Vec::new())
+        };
     }
-    let segments: Vec<(u64, u64)> = (0..ny - 1)
+    let (segments, bad): (Vec<(u64, u64)>, bool) = (0..ny - 1)
         .into_par_iter()
-        .fold(Vec::new, |mut acc, j| {
-            row_segments(field, nx, ny, j, level, &mut acc);
-            acc
-        })
-        .reduce(Vec::new, |mut a, mut b| {
-            a.append(&mut b);
-            a
-        });
+        .fold(
+            || (Vec::new(), false),
+            |(mut acc, bad), j| {
+                row_segments(field, nx, ny, j, level, &mut acc);
+                (acc, bad | has_bad(&field[j * nx..(j + 1) * nx]))
+            },
+        )
+        .reduce(
+            || (Vec::new(), false),
+            |(mut a, na), (mut b, nb)| {
+                a.append(&mut b);
+                (a, na | nb)
+            },
+        );
+    if bad || has_bad(&field[(ny - 1) * nx..]) {
+        return Err(bad_error());
+    }
     Ok(link(&segments, |id| crossing(field, &grid, id, level)))
 }
 
@@ -249,6 +287,34 @@ mod tests {
             }
         }
         v
+    }
+
+    #[test]
+    fn non_finite_values_are_rejected_with_their_node() {
+        let g = GridSpec {
+            origin: [0.0, 0.0],
+            dx: 0.1,
+            ny: 7,
+            nx: 5,
+        };
+        // Inner rows, the last row (scanned apart from the cell rows) and a one-row grid.
+        for (k, v, shape) in [
+            (2 * 5 + 3, f64::NAN, (7, 5)),
+            (6 * 5 + 1, f64::INFINITY, (7, 5)),
+            (3, f64::NEG_INFINITY, (1, 5)),
+        ] {
+            let g = GridSpec {
+                ny: shape.0,
+                nx: shape.1,
+                ..g
+            };
+            let mut f = vec![-1.0; g.nx * g.ny];
+            f[k] = v;
+            let msg = isolines(&f, g, 0.0).unwrap_err().to_string();
+            let want = if v.is_nan() { "NaN" } else { "inf" };
+            assert!(msg.contains(want), "{msg}");
+            assert!(msg.contains(&format!("({}, {})", k / g.nx, k % g.nx)), "{msg}");
+        }
     }
 
     #[test]

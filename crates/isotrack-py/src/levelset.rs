@@ -124,7 +124,11 @@ pub fn isolines<'py>(
 ) -> PyResult<Vec<Bound<'py, PyArray2<f64>>>> {
     let f = field.as_array();
     let (ny, nx) = (f.nrows(), f.ncols());
-    let data: Vec<f64> = f.iter().copied().collect();
+    // Borrowed when C-contiguous (a copy of a 1M-particle grid cost more than the contouring).
+    let data: std::borrow::Cow<[f64]> = match field.as_slice() {
+        Ok(s) => std::borrow::Cow::Borrowed(s),
+        Err(_) => std::borrow::Cow::Owned(f.iter().copied().collect()),
+    };
     let g = grid(origin, dx, (ny, nx));
     let lines = py.detach(|| guard(|| isotrack_core::contour::isolines(&data, g, level)))?;
     Ok(lines
