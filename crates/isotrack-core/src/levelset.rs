@@ -79,8 +79,24 @@ pub enum Method {
     SoftMin { tau: f64 },
 }
 
+/// Index of the first non-finite value: a branch-free (vectorised) scan, in parallel for
+/// long inputs, and the position looked up only when there is one.
+pub(crate) fn first_non_finite(v: &[f64]) -> Option<usize> {
+    let bad = |c: &[f64]| c.iter().fold(false, |acc, x| acc | !x.is_finite());
+    let any = if v.len() >= 1 << 16 {
+        v.par_chunks(1 << 14).any(bad)
+    } else {
+        bad(v)
+    };
+    if any {
+        v.iter().position(|x| !x.is_finite())
+    } else {
+        None
+    }
+}
+
 pub(crate) fn check_positions(positions: &[[f64; 2]]) -> Result<()> {
-    if let Some(i) = positions.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
+    if let Some(i) = first_non_finite(positions.as_flattened()).map(|k| k / 2) {
         return Err(invalid(format!(
             "positions must be finite; particle {i} is {:?}",
             positions[i]

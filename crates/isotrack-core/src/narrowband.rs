@@ -15,7 +15,7 @@
 
 use crate::contour::{cell_row_segments, edge_nodes, interpolate, link, Polyline};
 use crate::error::{invalid, Result};
-use crate::levelset::{centroid_row_span, check_positions, GridSpec, RowScratch};
+use crate::levelset::{centroid_row_span, check_positions, first_non_finite, GridSpec, RowScratch};
 use crate::neighbors::PointIndex;
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -180,7 +180,7 @@ fn check_inputs(
             near.len()
         )));
     }
-    if let Some(i) = value.iter().position(|v| !v.is_finite()) {
+    if let Some(i) = first_non_finite(value) {
         return Err(invalid(format!("values must be finite; particle {i} is {}", value[i])));
     }
     if !offset.is_finite() {
@@ -287,25 +287,36 @@ pub fn narrowband_isolines(
             }
         }
     }
-    let tile_of = |p: &[f64; 2]| -> Option<usize> {
-        let tx = ((p[0] - grid.origin[0]) / tile_w).floor();
-        let ty = ((p[1] - grid.origin[1]) / tile_w).floor();
+    let inv_tile_w = 1.0 / tile_w;
+    let kf = k as f64;
+    let picks = |p: &[f64; 2]| -> bool {
+        let tx = ((p[0] - grid.origin[0]) * inv_tile_w).floor();
+        let ty = ((p[1] - grid.origin[1]) * inv_tile_w).floor();
         // Beyond k tiles outside the grid no node is within R; nearer, the clamped border
         // tile's reach covers everything the particle can touch.
-        let kf = k as f64;
         if !(tx >= -kf && ty >= -kf && tx <= (ntx - 1) as f64 + kf && ty <= (nty - 1) as f64 + kf) {
-            return None;
+            return false;
         }
         let tx = (tx.max(0.0) as usize).min(ntx - 1);
         let ty = (ty.max(0.0) as usize).min(nty - 1);
-        Some(ty * ntx + tx)
+        reach[ty * ntx + tx]
     };
+    // Chunks of particles, each into its own list (a filtered parallel iterator splits far
+    // finer than this pass needs: 7 ms at 1M particles against 1.5 ms, measured).
+    const PICK_CHUNK: usize = 1 << 14;
     let picked: Vec<u32> = positions
-        .par_iter()
+        .par_chunks(PICK_CHUNK)
         .enumerate()
-        .filter(|(_, p)| tile_of(p).is_some_and(|t| reach[t]))
-        .map(|(i, _)| i as u32)
-        .collect();
+        .map(|(c, ps)| {
+            let base = (c * PICK_CHUNK) as u32;
+            (0u32..)
+                .zip(ps)
+                .filter(|(_, p)| picks(p))
+                .map(|(k, _)| base + k)
+                .collect::<Vec<u32>>()
+        })
+        .collect::<Vec<_>>()
+        .concat();
     let pts: Vec<[f64; 2]> = picked.iter().map(|&i| positions[i as usize]).collect();
     let index = PointIndex::new(&pts, r_big);
     let sorted_value: Vec<f64> = index
