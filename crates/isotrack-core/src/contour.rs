@@ -10,7 +10,7 @@
 use crate::error::{invalid, Result};
 use crate::levelset::GridSpec;
 use rayon::prelude::*;
-use std::collections::HashMap;
+use rustc_hash::FxHashMap;
 
 /// One polyline: vertices in world coordinates; closed loops end with their first point.
 pub type Polyline = Vec<[f64; 2]>;
@@ -213,8 +213,10 @@ pub fn isolines(field: &[f64], grid: GridSpec, level: f64) -> Result<Vec<Polylin
 /// Links undirected segments sharing edge ids into polylines (open chains first, then loops),
 /// in a deterministic order.
 pub(crate) fn link(segments: &[(u64, u64)], point: impl Fn(u64) -> [f64; 2]) -> Vec<Polyline> {
-    // Each edge is shared by at most two segments (the two cells beside it).
-    let mut incident: HashMap<u64, [u32; 2]> = HashMap::with_capacity(segments.len() * 2);
+    // Each edge is shared by at most two segments (the two cells beside it). Edge ids are
+    // trusted integers: a fast non-cryptographic hash (std's SipHash was most of the linking).
+    let mut incident: FxHashMap<u64, [u32; 2]> = FxHashMap::default();
+    incident.reserve(segments.len() * 2);
     for (s, &(a, b)) in segments.iter().enumerate() {
         for e in [a, b] {
             let slot = incident.entry(e).or_insert([u32::MAX; 2]);

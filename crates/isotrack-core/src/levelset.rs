@@ -82,7 +82,10 @@ pub enum Method {
 /// Index of the first non-finite value: a branch-free (vectorised) scan, in parallel for
 /// long inputs, and the position looked up only when there is one.
 pub(crate) fn first_non_finite(v: &[f64]) -> Option<usize> {
-    let bad = |c: &[f64]| c.iter().fold(false, |acc, x| acc | !x.is_finite());
+    // Exponent bits all set: inf or NaN. (An integer OR-reduction, which the compiler
+    // vectorises; a bool fold of `is_finite` it did not.)
+    const EXP: u64 = 0x7ff0_0000_0000_0000;
+    let bad = |c: &[f64]| c.iter().fold(0u64, |acc, x| acc | ((x.to_bits() & EXP) == EXP) as u64) != 0;
     let any = if v.len() >= 1 << 16 {
         v.par_chunks(1 << 14).any(bad)
     } else {

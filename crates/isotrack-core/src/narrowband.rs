@@ -18,7 +18,7 @@ use crate::error::{invalid, Result};
 use crate::levelset::{centroid_row_span, check_positions, first_non_finite, GridSpec, RowScratch};
 use crate::neighbors::PointIndex;
 use rayon::prelude::*;
-use std::collections::HashMap;
+use rustc_hash::FxHashMap;
 
 /// A narrow-band field plus what it cost.
 #[derive(Clone, Debug)]
@@ -163,8 +163,20 @@ fn check_inputs(
     offset: f64,
 ) -> Result<()> {
     check_positions(positions)?;
+    check_scalars_and_values(positions.len(), value, near, r_big, band, grid, offset)
+}
+
+/// All of [`check_inputs`] but the positions' finiteness.
+fn check_scalars_and_values(
+    n: usize,
+    value: &[f64],
+    near: &[bool],
+    r_big: f64,
+    band: f64,
+    grid: &GridSpec,
+    offset: f64,
+) -> Result<()> {
     grid.validate()?;
-    let n = positions.len();
     if !(r_big.is_finite() && r_big > 0.0) {
         return Err(invalid(format!("R must be a positive finite length, got {r_big}")));
     }
@@ -187,6 +199,13 @@ fn check_inputs(
         return Err(invalid("offset must be finite"));
     }
     Ok(())
+}
+
+/// 1 when `x` is inf or NaN (its exponent bits all set), else 0.
+#[inline(always)]
+fn exponent_all_ones(x: f64) -> u64 {
+    const EXP: u64 = 0x7ff0_0000_0000_0000;
+    ((x.to_bits() & EXP) == EXP) as u64
 }
 
 /// Narrow-band isolines plus what they cost.
@@ -227,7 +246,8 @@ pub fn narrowband_isolines(
     offset: f64,
     level: f64,
 ) -> Result<BandIsolines> {
-    check_inputs(positions, value, near, r_big, band, &grid, offset)?;
+    // Positions are checked for finiteness in the picking pass below, which reads them anyway.
+    check_scalars_and_values(positions.len(), value, near, r_big, band, &grid, offset)?;
     if !level.is_finite() {
         return Err(invalid("level must be finite"));
     }
@@ -288,35 +308,46 @@ pub fn narrowband_isolines(
         }
     }
     let inv_tile_w = 1.0 / tile_w;
-    let kf = k as f64;
+    // Tile coordinates shifted by k + 1, so the floor is a truncation (`f64::floor` is a libm
+    // call on baseline x86-64): tile tx = ⌊ux⌋ − (k + 1) lies in [−k, ntx − 1 + k] exactly when
+    // ux ∈ [1, ntx + 2k + 1).
+    let shift = (k + 1) as f64;
+    let (ux_max, uy_max) = ((ntx as isize + 2 * k + 1) as f64, (nty as isize + 2 * k + 1) as f64);
     let picks = |p: &[f64; 2]| -> bool {
-        let tx = ((p[0] - grid.origin[0]) * inv_tile_w).floor();
-        let ty = ((p[1] - grid.origin[1]) * inv_tile_w).floor();
+        let ux = (p[0] - grid.origin[0]) * inv_tile_w + shift;
+        let uy = (p[1] - grid.origin[1]) * inv_tile_w + shift;
         // Beyond k tiles outside the grid no node is within R; nearer, the clamped border
         // tile's reach covers everything the particle can touch.
-        if !(tx >= -kf && ty >= -kf && tx <= (ntx - 1) as f64 + kf && ty <= (nty - 1) as f64 + kf) {
+        if !(ux >= 1.0 && uy >= 1.0 && ux < ux_max && uy < uy_max) {
             return false;
         }
-        let tx = (tx.max(0.0) as usize).min(ntx - 1);
-        let ty = (ty.max(0.0) as usize).min(nty - 1);
+        let tx = (ux as usize).saturating_sub(k as usize + 1).min(ntx - 1);
+        let ty = (uy as usize).saturating_sub(k as usize + 1).min(nty - 1);
         reach[ty * ntx + tx]
     };
-    // Chunks of particles, each into its own list (a filtered parallel iterator splits far
-    // finer than this pass needs: 7 ms at 1M particles against 1.5 ms, measured).
+    // Chunks of particles, each into its own list, checking the positions' finiteness on the
+    // way (one read of the positions instead of two).
     const PICK_CHUNK: usize = 1 << 14;
-    let picked: Vec<u32> = positions
+    let picked: Vec<(Vec<u32>, bool)> = positions
         .par_chunks(PICK_CHUNK)
         .enumerate()
         .map(|(c, ps)| {
             let base = (c * PICK_CHUNK) as u32;
-            (0u32..)
-                .zip(ps)
-                .filter(|(_, p)| picks(p))
-                .map(|(k, _)| base + k)
-                .collect::<Vec<u32>>()
+            let mut mine = Vec::new();
+            let mut bits = 0u64;
+            for (k, p) in (0u32..).zip(ps) {
+                bits |= exponent_all_ones(p[0]) | exponent_all_ones(p[1]);
+                if picks(p) {
+                    mine.push(base + k);
+                }
+            }
+            (mine, bits != 0)
         })
-        .collect::<Vec<_>>()
-        .concat();
+        .collect();
+    if picked.iter().any(|(_, bad)| *bad) {
+        check_positions(positions)?;
+    }
+    let picked: Vec<u32> = picked.into_iter().flat_map(|(v, _)| v).collect();
     let pts: Vec<[f64; 2]> = picked.iter().map(|&i| positions[i as usize]).collect();
     let index = PointIndex::new(&pts, r_big);
     let sorted_value: Vec<f64> = index
@@ -355,7 +386,7 @@ pub fn narrowband_isolines(
         })
         .collect();
     let mut segments = Vec::new();
-    let mut at: HashMap<u64, [f64; 2]> = HashMap::new();
+    let mut at: FxHashMap<u64, [f64; 2]> = FxHashMap::default();
     let mut nodes = 0;
     for (segs, points, n) in pieces {
         segments.extend(segs);
@@ -497,5 +528,14 @@ mod tests {
         let none =
             narrowband_isolines(&p, &vec![-r; p.len()], &vec![false; p.len()], r_big, 0.03, g, 0.0, 0.0).unwrap();
         assert_eq!((none.tiles, none.nodes, none.lines.len()), (0, 0, 0));
+        // Non-finite positions are found in the picking pass, gated or not, and named.
+        for (k, gate) in [(3usize, true), (p.len() - 2, false)] {
+            let mut q = p.clone();
+            q[k][1] = f64::NAN;
+            let mut near = near.clone();
+            near[k] = gate;
+            let err = narrowband_isolines(&q, &vec![-r; q.len()], &near, r_big, 0.03, g, 0.0, 0.0).unwrap_err();
+            assert!(err.to_string().contains(&format!("particle {k}")), "{err}");
+        }
     }
 }
