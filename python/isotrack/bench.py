@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import platform
 import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -517,14 +519,19 @@ def run_bench(sizes=DEFAULT_SIZES, repeats: int = 5, quick: bool = False, model=
     with tempfile.TemporaryDirectory(prefix="isotrack-bench-") as tmpd:
         tmp = Path(tmpd)
         t0 = time.perf_counter()
-        if model is None:
-            model = fit_quick_model(tmp / "proposed.safetensors", steps=100 if quick else 1500,
-                                    frames=5 if quick else 60)
-            res["model"] = "quick fit on the train scene"
-        else:
-            res["model"] = str(model)
-        model = Path(model)
-        onnx_path = export_onnx(model, tmp / "proposed.onnx")
+        # PyTorch work (the quick fit, the ONNX export) runs in a child process: its OpenMP
+        # threads keep spinning after a call and took up to half the cores from the SPH
+        # section that follows (1.5k particles: 0.64 ms per step against 0.33 ms, measured).
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as ex:
+            if model is None:
+                model = ex.submit(fit_quick_model, tmp / "proposed.safetensors",
+                                  steps=100 if quick else 1500,
+                                  frames=5 if quick else 60).result()
+                res["model"] = "quick fit on the train scene"
+            else:
+                res["model"] = str(model)
+            model = Path(model)
+            onnx_path = ex.submit(export_onnx, model, tmp / "proposed.onnx").result()
         sections = (
             ("sph", lambda: bench_sph(sizes, repeats)),
             ("zb", lambda: bench_zb(sizes, repeats, ref_max)),
