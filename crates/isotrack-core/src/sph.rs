@@ -674,9 +674,10 @@ fn scan(out: &mut Vec<u32>, x: &[[f32; 2]], rg: &NeighbourRanges, xi: [f32; 2], 
     let start = out.len();
     let mut n = start;
     let mut w = [0.0f32; LANES];
+    // Room for every candidate at once (one fill per particle, not one per cell row).
+    out.resize(start + candidates(rg), 0);
     for &(a, b) in &rg.ranges[..rg.len] {
         let (a, b) = (a as usize, b as usize);
-        out.resize(n + (b - a), 0);
         let mut s = a;
         // LANES candidates at a time into LANES partial sums: independent add chains that the
         // compiler can keep in one SIMD register.
@@ -710,6 +711,12 @@ fn scan(out: &mut Vec<u32>, x: &[[f32; 2]], rg: &NeighbourRanges, xi: [f32; 2], 
     ((n - start) as u32, w.iter().sum())
 }
 
+/// Number of candidates in the ranges.
+#[inline(always)]
+fn candidates(rg: &NeighbourRanges) -> usize {
+    rg.ranges[..rg.len].iter().map(|&(a, b)| (b - a) as usize).sum()
+}
+
 /// Lanes of the candidate scan.
 const LANES: usize = 4;
 
@@ -718,9 +725,9 @@ const LANES: usize = 4;
 fn scan_weighted(out: &mut Vec<u32>, x: &[[f32; 2]], psi: &[f32], rg: &NeighbourRanges, xi: [f32; 2], h2: f32) -> f32 {
     let mut n = out.len();
     let mut w = 0.0f32;
+    out.resize(n + candidates(rg), 0);
     for &(a, b) in &rg.ranges[..rg.len] {
         let (a, b) = (a as usize, b as usize);
-        out.resize(n + (b - a), 0);
         for ((s, xj), &ps) in (a..b).zip(&x[a..b]).zip(&psi[a..b]) {
             let r2 = (xi[0] - xj[0]) * (xi[0] - xj[0]) + (xi[1] - xj[1]) * (xi[1] - xj[1]);
             let t = (h2 - r2).max(0.0);
