@@ -28,6 +28,19 @@ def test_arrays_are_views_updated_in_place_without_copies():
         assert getattr(sim, name).dtype == dt and getattr(sim, name).shape == (len(sim),)
 
 
+def test_step_n_equals_n_single_steps():
+    a = isotrack.Simulation.from_scene("dam_break")
+    b = isotrack.Simulation.from_scene("dam_break")
+    a.step(7)
+    for _ in range(7):
+        b.step()
+    assert a.steps == b.steps == 7
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.velocities, b.velocities)
+    a.step(0)
+    assert a.steps == 7
+
+
 def test_interior_particles_have_the_papers_15_to_20_neighbours():
     sim = isotrack.Simulation.from_scene("dam_break")
     n = sim.neighbors

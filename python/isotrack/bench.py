@@ -187,10 +187,13 @@ def bench_sph(sizes, repeats: int) -> list[dict]:
     rows = []
     for n in sizes:
         sim = dam_break(n)
-        for _ in range(3):
-            sim.step()
-        t = timeit(sim.step, repeats, min_sample=0.02)
-        rows.append({"n": len(sim), "step_s": t, "particle_steps_per_s": len(sim) / t})
+        sim.step(3)
+        # Several steps per call below 20k particles: a call from Python hands the work to
+        # the thread pool once, and at 1.5k that hand-off was up to half of a lone step.
+        k = max(1, 20_000 // len(sim))
+        t = timeit(lambda: sim.step(k), repeats, min_sample=0.02) / k
+        rows.append({"n": len(sim), "step_s": t, "steps_per_call": k,
+                     "particle_steps_per_s": len(sim) / t})
     return rows
 
 

@@ -327,6 +327,12 @@ impl Simulation {
         pool_run(n, || self.step_once())
     }
 
+    /// `k` time steps in one call: one hand-off to the thread pool instead of one per step.
+    pub fn step_many(&mut self, k: u64) -> Result<()> {
+        let n = self.x.len();
+        pool_run(n, || (0..k).try_for_each(|_| self.step_once()))
+    }
+
     fn step_once(&mut self) -> Result<()> {
         let t_end = (self.frame + 1) as f64 * self.params.frame_dt;
         self.step_inner(t_end)?;

@@ -72,10 +72,11 @@ impl Simulation {
         })
     }
 
-    /// One CFL-limited time step (never past the next frame boundary).
-    fn step(&mut self, py: Python<'_>) -> PyResult<()> {
+    /// `n` CFL-limited time steps (each never past the next frame boundary).
+    #[pyo3(signature = (n=1))]
+    fn step(&mut self, py: Python<'_>, n: u64) -> PyResult<()> {
         let sim = &mut self.sim;
-        py.detach(|| guard(|| sim.step().and_then(|_| sim.check_finite())))
+        py.detach(|| guard(|| sim.step_many(n).and_then(|_| sim.check_finite())))
     }
 
     /// Move the live mouse drag to `(x, y)` (m); it sweeps there during the next frame.
