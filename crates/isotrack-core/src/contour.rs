@@ -8,7 +8,7 @@
 //! isoline leaves the grid.
 
 use crate::error::{invalid, Result};
-use crate::levelset::GridSpec;
+use crate::levelset::{any_non_finite, GridSpec};
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
@@ -83,49 +83,30 @@ pub(crate) fn cell_row_segments(
     level: f64,
     mut emit: impl FnMut(u64, u64),
 ) {
-    // Cases of 64 cells at a time in a branch-free (vectorised) pass; most blocks have no
-    // crossing at all and are skipped without a per-cell branch.
-    const B: usize = 64;
-    let n = r0.len().saturating_sub(1);
-    let r1 = &r1[..r0.len()];
-    let mut cases = [0u8; B];
-    let mut l0 = 0;
-    while l0 < n {
-        let m = (n - l0).min(B);
-        let (a, b) = (&r0[l0..l0 + m], &r0[l0 + 1..l0 + m + 1]);
-        let (d, c) = (&r1[l0..l0 + m], &r1[l0 + 1..l0 + m + 1]);
-        for t in 0..m {
-            cases[t] = (a[t] < level) as u8
-                | ((b[t] < level) as u8) << 1
-                | ((c[t] < level) as u8) << 2
-                | ((d[t] < level) as u8) << 3;
+    for l in 0..r0.len().saturating_sub(1) {
+        let (a, b, c, d) = (r0[l], r0[l + 1], r1[l + 1], r1[l]);
+        let case = (a < level) as usize
+            | ((b < level) as usize) << 1
+            | ((c < level) as usize) << 2
+            | ((d < level) as usize) << 3;
+        if case == 0 || case == 15 {
+            continue;
         }
-        // (case + 1) & 14 is zero exactly for cases 0 and 15.
-        let crossed = cases[..m].iter().fold(0u8, |acc, &k| acc | ((k + 1) & 14));
-        if crossed != 0 {
-            for t in 0..m {
-                let case = cases[t] as usize;
-                if case == 0 || case == 15 {
-                    continue;
-                }
-                let segs: &[(u8, u8)] = match case {
-                    5 | 10 => {
-                        let centre_inside = (a[t] + b[t] + c[t] + d[t]) * 0.25 < level;
-                        // Inside corners connect through the centre when it is inside too.
-                        match (case, centre_inside) {
-                            (5, true) | (10, false) => &[(0, 1), (2, 3)],
-                            _ => &[(3, 0), (1, 2)],
-                        }
-                    }
-                    _ => SEGMENTS[case],
-                };
-                let i = i_base + l0 + t;
-                for &(e0, e1) in segs {
-                    emit(edge_id(e0, j, i, nx, ny), edge_id(e1, j, i, nx, ny));
+        let segs: &[(u8, u8)] = match case {
+            5 | 10 => {
+                let centre_inside = (a + b + c + d) * 0.25 < level;
+                // Inside corners connect through the centre when it is inside too.
+                match (case, centre_inside) {
+                    (5, true) | (10, false) => &[(0, 1), (2, 3)],
+                    _ => &[(3, 0), (1, 2)],
                 }
             }
+            _ => SEGMENTS[case],
+        };
+        let i = i_base + l;
+        for &(e0, e1) in segs {
+            emit(edge_id(e0, j, i, nx, ny), edge_id(e1, j, i, nx, ny));
         }
-        l0 += m;
     }
 }
 
@@ -169,9 +150,8 @@ pub fn isolines(field: &[f64], grid: GridSpec, level: f64) -> Result<Vec<Polylin
     }
     let (nx, ny) = (grid.nx, grid.ny);
     // Non-finite values are looked for row by row in the same parallel pass (a row is in
-    // cache right after its cells are scanned), with a branch-free fold; their position only
-    // when there is one.
-    let has_bad = |row: &[f64]| row.iter().fold(false, |acc, v| acc | !v.is_finite());
+    // cache right after its cells are scanned); their position only when there is one.
+    let has_bad = any_non_finite;
     let bad_error = || {
         let k = field.iter().position(|v| !v.is_finite()).unwrap_or(0);
         let (j, i) = (k / nx, k % nx);

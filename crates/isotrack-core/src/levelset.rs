@@ -79,17 +79,22 @@ pub enum Method {
     SoftMin { tau: f64 },
 }
 
-/// Index of the first non-finite value: a branch-free (vectorised) scan, in parallel for
-/// long inputs, and the position looked up only when there is one.
-pub(crate) fn first_non_finite(v: &[f64]) -> Option<usize> {
-    // Exponent bits all set: inf or NaN. (An integer OR-reduction, which the compiler
-    // vectorises; a bool fold of `is_finite` it did not.)
+/// Whether `v` holds an inf or NaN: a branch-free scan for values with all exponent bits
+/// set (an integer OR-reduction, which the compiler vectorises; a bool fold of `is_finite`
+/// it did not).
+#[inline]
+pub(crate) fn any_non_finite(v: &[f64]) -> bool {
     const EXP: u64 = 0x7ff0_0000_0000_0000;
-    let bad = |c: &[f64]| c.iter().fold(0u64, |acc, x| acc | ((x.to_bits() & EXP) == EXP) as u64) != 0;
+    v.iter().fold(0u64, |acc, x| acc | ((x.to_bits() & EXP) == EXP) as u64) != 0
+}
+
+/// Index of the first non-finite value: [`any_non_finite`], in parallel for long inputs,
+/// and the position looked up only when there is one.
+pub(crate) fn first_non_finite(v: &[f64]) -> Option<usize> {
     let any = if v.len() >= 1 << 16 {
-        v.par_chunks(1 << 14).any(bad)
+        v.par_chunks(1 << 14).any(any_non_finite)
     } else {
-        bad(v)
+        any_non_finite(v)
     };
     if any {
         v.iter().position(|x| !x.is_finite())

@@ -15,7 +15,7 @@
 
 use crate::contour::{cell_row_segments, edge_nodes, interpolate, link, Polyline};
 use crate::error::{invalid, Result};
-use crate::levelset::{centroid_row_span, check_positions, first_non_finite, GridSpec, RowScratch};
+use crate::levelset::{any_non_finite, centroid_row_span, check_positions, first_non_finite, GridSpec, RowScratch};
 use crate::neighbors::PointIndex;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
@@ -201,13 +201,6 @@ fn check_scalars_and_values(
     Ok(())
 }
 
-/// 1 when `x` is inf or NaN (its exponent bits all set), else 0.
-#[inline(always)]
-fn exponent_all_ones(x: f64) -> u64 {
-    const EXP: u64 = 0x7ff0_0000_0000_0000;
-    ((x.to_bits() & EXP) == EXP) as u64
-}
-
 /// Narrow-band isolines plus what they cost.
 #[derive(Clone, Debug)]
 pub struct BandIsolines {
@@ -334,14 +327,14 @@ pub fn narrowband_isolines(
         .map(|(c, ps)| {
             let base = (c * PICK_CHUNK) as u32;
             let mut mine = Vec::new();
-            let mut bits = 0u64;
+            let mut bad = false;
             for (k, p) in (0u32..).zip(ps) {
-                bits |= exponent_all_ones(p[0]) | exponent_all_ones(p[1]);
+                bad |= any_non_finite(p);
                 if picks(p) {
                     mine.push(base + k);
                 }
             }
-            (mine, bits != 0)
+            (mine, bad)
         })
         .collect();
     if picked.iter().any(|(_, bad)| *bad) {
