@@ -44,7 +44,8 @@ pub fn narrowband_grid(
     grid: GridSpec,
     offset: f64,
 ) -> Result<NarrowBand> {
-    check_inputs(positions, value, near, r_big, band, &grid, offset)?;
+    check_positions(positions)?;
+    check_inputs(positions.len(), value, near, r_big, band, &grid, offset)?;
     let index = PointIndex::new(positions, r_big);
     let sorted_value: Vec<f64> = index.order.iter().map(|&i| value[i as usize] + offset).collect();
     let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
@@ -153,21 +154,9 @@ pub fn narrowband_grid(
     })
 }
 
+/// The inputs other than the positions (whose finiteness each caller checks where it reads
+/// them): `n` particles.
 fn check_inputs(
-    positions: &[[f64; 2]],
-    value: &[f64],
-    near: &[bool],
-    r_big: f64,
-    band: f64,
-    grid: &GridSpec,
-    offset: f64,
-) -> Result<()> {
-    check_positions(positions)?;
-    check_scalars_and_values(positions.len(), value, near, r_big, band, grid, offset)
-}
-
-/// All of [`check_inputs`] but the positions' finiteness.
-fn check_scalars_and_values(
     n: usize,
     value: &[f64],
     near: &[bool],
@@ -240,7 +229,7 @@ pub fn narrowband_isolines(
     level: f64,
 ) -> Result<BandIsolines> {
     // Positions are checked for finiteness in the picking pass below, which reads them anyway.
-    check_scalars_and_values(positions.len(), value, near, r_big, band, &grid, offset)?;
+    check_inputs(positions.len(), value, near, r_big, band, &grid, offset)?;
     if !level.is_finite() {
         return Err(invalid("level must be finite"));
     }
