@@ -27,7 +27,8 @@ def test_dataset_features_train_export_from_the_command_line(tmp_path, tiny_scen
     assert phi_hat.shape == (len(sim),) and np.isfinite(phi_hat).all()
     assert len(isotrack.track(sim, m)) >= 1
     r = run_cli("export", model, "--format", "onnx", "--out", tmp_path / "p.onnx")
-    assert r.returncode == 0, r.stderr and (tmp_path / "p.onnx").exists()
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "p.onnx").stat().st_size > 0
     r = run_cli("export", model, "--format", "tflite")
     assert r.returncode != 0 and "unknown export format" in r.stderr
 

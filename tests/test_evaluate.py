@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import h5py
 import isotrack
 import numpy as np
@@ -31,7 +33,7 @@ def noise(f):
 
 
 def test_cheating_model_gives_zero_rmse_and_minus_r_gives_zero_isoline_distance(run, tmp_path):
-    preds = [ground_truth_predictor(), ground_truth_predictor("cheat_c", -0.25 * 0.02),
+    preds = [ground_truth_predictor("cheat"), ground_truth_predictor("cheat_c", -0.25 * 0.02),
              Predictor("minus_r", minus_r, 0.0),
              Predictor("noise", noise, -0.25 * 0.02)]
     s = evaluate_scene(run, preds, tmp_path, animate=False, progress=False)
@@ -75,11 +77,26 @@ def test_tiny_reproduce_produces_every_artifact(tmp_path):
     assert (tmp_path / "models" / "proposed.safetensors").stat().st_size < 30_000
     # Scenes are never used for both training and testing.
     with h5py.File(tmp_path / "data" / "train.h5") as f:
-        import json
-
         assert set(json.loads(f.attrs["scenes"])).isdisjoint(isotrack.scenes.TEST_SCENES)
     md = (tmp_path / "index.md").read_text()
     assert "Discussion" in md and "| proposed |" in md
+    # The baselines stand beside the models on every test scene, with the plain verdict.
+    import csv
+
+    with open(tmp_path / "evaluation" / "summary.csv") as fh:
+        pairs = {(r["scene"], r["model"]) for r in csv.DictReader(fh)}
+    for s in isotrack.scenes.TEST_SCENES:
+        assert {(s, "constant"), (s, "exact"), (s, "proposed")} <= pairs, s
+    assert "| constant |" in md and "| exact |" in md
+    assert "beat the constant" in md or "beats the constant" in md
+    assert (tmp_path / "models" / "baselines" / "constant.safetensors").exists()
+    # Three seeds of every model and of the ablation, with their spread.
+    for seed in (1, 2):
+        assert (tmp_path / "models" / f"seed{seed}" / "proposed.safetensors").exists()
+        assert (tmp_path / "ablation" / f"seed{seed}" / "ablation.csv").exists()
+    seeds = json.loads((tmp_path / "evaluation" / "seeds.json").read_text())
+    assert {r["seed"] for r in seeds if r["model"] == "proposed"} == {0, 1, 2}
+    assert "Spread over seeds" in md and "Order of harm over the seeds" in md
     # A second run resumes: nothing is redone and the report is rewritten.
     r2 = run_cli("reproduce", "--tiny", "--out", tmp_path, "--quiet", "--device", "cpu")
     assert r2.returncode == 0, r2.stderr
@@ -87,5 +104,8 @@ def test_tiny_reproduce_produces_every_artifact(tmp_path):
 
 def test_evaluate_refuses_training_scenes(tmp_path):
     (tmp_path / "m").mkdir()
+    r = run_cli("evaluate", "--models", tmp_path / "m", "--scenes", "dam_break", "--out", tmp_path)
+    assert r.returncode == 2 and "no .safetensors" in r.stderr
+    isotrack.constant_model(-0.01).save(tmp_path / "m" / "c.safetensors")
     r = run_cli("evaluate", "--models", tmp_path / "m", "--scenes", "train", "--out", tmp_path)
-    assert r.returncode != 0 and "no .safetensors" in r.stderr or "training" in r.stderr
+    assert r.returncode == 2 and "used for training" in r.stderr and "Traceback" not in r.stderr

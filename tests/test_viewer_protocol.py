@@ -16,6 +16,7 @@ import struct
 import threading
 import time
 
+import isotrack
 import numpy as np
 import pytest
 from isotrack.modelfile import save_model
@@ -29,13 +30,8 @@ RADIUS = 0.5 * SPACING
 
 
 def save_constant_model(path, phi: float, offset_c: float):
-    """A linear model predicting φ̂ ≡ `phi` (m): zero weights, target_mean = phi."""
-    return save_model(
-        path, "linear", {"layers.0.weight": np.zeros((1, 5)), "layers.0.bias": np.zeros(1)},
-        layers=[5, 1], activation="none", negative_slope=0.0,
-        features=["x", "y", "p", "rho", "N"], feature_mean=np.zeros(5), feature_std=np.ones(5),
-        target_mean=phi, target_std=1.0, offset_c=offset_c, training={"test": True},
-    )
+    """A model predicting φ̂ ≡ `phi` (m): the library's constant baseline, as a file."""
+    return isotrack.constant_model(phi, offset_c).save(path)
 
 
 def save_random_model(path, seed=0):

@@ -24,6 +24,7 @@ __all__ = [
     "Model",
     "Simulation",
     "builtin_names",
+    "constant_model",
     "isolines",
     "load_model",
     "track",
@@ -211,4 +212,5 @@ def load_model(path: str | Path) -> Model:
     return Model(_core.Model.from_bytes(p.read_bytes()), p)
 
 
+from .baselines import constant_model  # noqa: E402  (built on Model above)
 from .surface import track  # noqa: E402  (surface builds on the functions above)

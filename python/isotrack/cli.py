@@ -63,6 +63,14 @@ def _int_list(s: str) -> list[int]:
     return v
 
 
+def _path_list(s: str) -> list[Path]:
+    paths = [Path(p) for p in _str_list(s)]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise argparse.ArgumentTypeError(f"file(s) not found: {', '.join(missing)}")
+    return paths
+
+
 def _str_list(s: str) -> list[str]:
     v = [x.strip() for x in s.split(",") if x.strip()]
     if not v:
@@ -174,7 +182,7 @@ def cmd_train(args) -> int:
         modelfile.set_offset(args.out, c)
         print(f"offset c = {c / d:+.3f} d (fitted on training frames)")
     print(f"wrote {args.out} ({args.out.stat().st_size} bytes); "
-          f"val loss {summary.get('val_loss', float('nan')):.4g}")
+          f"val loss ({summary['loss_kind']}) {summary.get('val_loss', float('nan')):.4g}")
     return 0
 
 
@@ -203,7 +211,8 @@ def cmd_evaluate(args) -> int:
     from .evaluate import evaluate
 
     rows = evaluate(args.models, args.scenes, args.out, runs_dir=args.runs_dir,
-                    frames=args.frames, progress=not args.quiet)
+                    frames=args.frames, progress=not args.quiet, train_runs=args.train_runs,
+                    baselines=not args.no_baselines)
     from .evaluate import summary_markdown
 
     print(summary_markdown(rows))
@@ -327,6 +336,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--frames", type=_positive_int, default=600)
     p.add_argument("--runs-dir", type=Path, default=None)
+    p.add_argument("--train-runs", type=_path_list, default=None,
+                   help="training simulation files to fit the constant and exact baselines on "
+                        "(default: those of the models' dataset)")
+    p.add_argument("--no-baselines", action="store_true",
+                   help="leave out the constant and exact baseline rows")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

@@ -17,14 +17,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import frame_features, isolines, load_model  # noqa: E402
+from .baselines import CONSTANT, EXACT  # noqa: E402
 from .metrics import iou, isoline_distance, rmse  # noqa: E402
 from .progress import progress_bar  # noqa: E402
 from .simulate import open_run, simulate_to_h5  # noqa: E402
 from .surface import ground_truth_field, learned_field, read_frame  # noqa: E402
 
 MODEL_ORDER = ("linear", "one_layer", "proposed", "deep", "lstm")
+BASELINES = (CONSTANT, EXACT)
 COLORS = {"linear": "#8c564b", "one_layer": "#1f77b4", "proposed": "#d62728", "deep": "#9467bd",
-          "lstm": "#2ca02c"}
+          "lstm": "#2ca02c", CONSTANT: "#7f7f7f", EXACT: "#000000"}
 
 
 @dataclass
@@ -35,6 +37,7 @@ class Predictor:
     name: str
     predict: Callable
     offset: float
+    value: float | None = None  # the constant of the `constant` baseline (metres)
 
 
 def model_predictor(name: str, path: Path, warmup: int = 3) -> Predictor:
@@ -71,19 +74,39 @@ def _features(f, k, names):
                           f["neighbors"][k], names)
 
 
-def ground_truth_predictor(name="cheat", offset=0.0) -> Predictor:
-    """The "cheating" model: returns the ground-truth φ_i (zero RMSE by construction)."""
+def ground_truth_predictor(name=EXACT, offset=0.0) -> Predictor:
+    """The true per-particle target φ_i: a perfect model (zero RMSE by construction)."""
     return Predictor(name, lambda f, n=None: f["phi"][: _frames(f, n)].astype(float), offset)
 
 
-def fit_offset(runs, predict_run: Callable, d: float, candidates=None, max_frames=12,
-               frame_span=600) -> float:
+def constant_predictor(value: float, offset: float = 0.0, name=CONSTANT) -> Predictor:
+    """One value (metres) for every particle of every frame."""
+    def predict(f, n=None):
+        return np.full(f["phi"][: _frames(f, n)].shape, float(value))
+
+    return Predictor(name, predict, offset)
+
+
+#: The offset search: the bracket (units of d), the coarse grid that finds the basin and the
+#: tolerance of the bounded minimisation that refines it (units of d).
+OFFSET_BOUNDS_D = (-0.6, 0.2)
+OFFSET_GRID = 17
+OFFSET_XTOL_D = 1e-3
+
+
+def fit_offset(runs, predict_run: Callable, d: float, max_frames=12, frame_span=600) -> float:
     """The calibration offset c (metres) minimising the mean symmetric isoline distance to
     ground truth over `max_frames` frames spread over the first `frame_span` frames of the
-    training runs (DESIGN §2; the paper added 0.1). The span bounds the cost of the LSTM,
-    whose predictions at frame k need the rollout over every frame before it."""
-    cands = np.linspace(-0.6, 0.2, 17) * d if candidates is None else np.asarray(candidates)
-    score = np.zeros(len(cands))
+    training runs (DESIGN §2; the paper added 0.1). A coarse grid over OFFSET_BOUNDS_D finds
+    the basin (the objective is piecewise smooth, not convex), then a bounded scalar
+    minimisation refines it to OFFSET_XTOL_D·d. The span bounds the cost of the LSTM, whose
+    predictions at frame k need the rollout over every frame before it."""
+    objective = _offset_objective(runs, predict_run, max_frames, frame_span)
+    return _minimise_offset(objective, d)
+
+
+def _offset_objective(runs, predict_run, max_frames, frame_span) -> Callable[[float], float]:
+    cases = []  # (frame, φ̂ of the frame, ground-truth isolines, grid)
     for run in runs:
         with open_run(run) as f:
             n = min(int(f.attrs["frames_completed"]), frame_span)
@@ -92,12 +115,50 @@ def fit_offset(runs, predict_run: Callable, d: float, candidates=None, max_frame
             for k in ks:
                 fr = read_frame(f, int(k))
                 gt, origin, dx = ground_truth_field(fr, 0.5)
-                gl = isolines(gt, origin, dx)
-                for ci, c in enumerate(cands):
-                    lf, _, _ = learned_field(fr, phis[k], float(c), 0.5)
-                    dist = isoline_distance(isolines(lf, origin, dx), gl, fr.params["d"])[0]
-                    score[ci] += min(dist, 10.0)
-    return float(cands[int(np.argmin(score))])
+                cases.append((fr, phis[k], isolines(gt, origin, dx), origin, dx))
+
+    def objective(c: float) -> float:
+        total = 0.0
+        for fr, phi, gl, origin, dx in cases:
+            lf, _, _ = learned_field(fr, phi, float(c), 0.5)
+            total += min(isoline_distance(isolines(lf, origin, dx), gl, fr.params["d"])[0], 10.0)
+        return total / max(len(cases), 1)
+
+    return objective
+
+
+def _minimise_offset(objective: Callable[[float], float], d: float) -> float:
+    from scipy.optimize import minimize_scalar
+
+    lo, hi = OFFSET_BOUNDS_D
+    grid = np.linspace(lo, hi, OFFSET_GRID)
+    scores = [objective(c * d) for c in grid]
+    i = int(np.argmin(scores))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    res = minimize_scalar(lambda c: objective(c * d), bounds=(a, b), method="bounded",
+                          options={"xatol": OFFSET_XTOL_D})
+    best = float(res.x) if res.fun <= scores[i] else float(grid[i])
+    return best * d
+
+
+def fit_baselines(runs, d: float, max_frames=12, frame_span=600) -> list[Predictor]:
+    """The `constant` and `exact` baselines fitted on training runs as the models are: the
+    constant's value is the mean target over the fitting frames (the least-squares
+    constant) and each baseline's offset c is fitted by `fit_offset`. With both
+    reconstructions only value + c matters, so the pair is the best constant."""
+    vals = []
+    for run in runs:
+        with open_run(run) as f:
+            n = min(int(f.attrs["frames_completed"]), frame_span)
+            ks = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
+            vals.append(np.concatenate([f["phi"][int(k)] for k in ks]))
+    value = float(np.mean(np.concatenate(vals)))
+    const = constant_predictor(value)
+    const.offset = fit_offset(runs, const.predict, d, max_frames, frame_span)
+    exact = ground_truth_predictor()
+    exact.offset = fit_offset(runs, exact.predict, d, max_frames, frame_span)
+    const.value = value
+    return [const, exact]
 
 
 def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: int = 0) -> Path:
@@ -114,6 +175,35 @@ def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: in
         simulate_to_h5(scene, path, frames=frames, seed=seed, resume=True, progress=progress)
         return path
     return simulate_to_h5(scene, path, frames=frames, seed=seed, progress=progress)
+
+
+def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: int,
+                  dx_factor=0.5) -> list[dict]:
+    """Mean metrics of each predictor over every `stride`-th of the first `frames` frames of
+    a run, without pictures (the seed spread's evaluation). One row per predictor."""
+    out = []
+    with open_run(run) as f:
+        scene = str(f.attrs["scene"])
+        n = min(int(f.attrs["frames_completed"]), int(frames))
+        d = float(f.attrs["d"])
+        ks = range(0, n, max(1, int(stride)))
+        cases = []
+        for k in ks:
+            fr = read_frame(f, k)
+            gt, origin, dx = ground_truth_field(fr, dx_factor)
+            cases.append((k, fr, gt, isolines(gt, origin, dx), origin, dx))
+        for p in predictors:
+            phis = p.predict(f, n)
+            dist, ious, errs = [], [], []
+            for k, fr, gt, gl, origin, dx in cases:
+                lf, _, _ = learned_field(fr, phis[k], p.offset, dx_factor)
+                dist.append(isoline_distance(isolines(lf, origin, dx), gl, d)[0])
+                ious.append(iou(lf, gt))
+                errs.append(rmse(fr.phi, phis[k]) / d)
+            out.append({"scene": scene, "model": p.name, "frames_evaluated": len(cases),
+                        "mean_dist_mean_d": float(np.mean(dist)), "iou_mean": float(np.mean(ious)),
+                        "rmse_mean_d": float(np.mean(errs))})
+    return out
 
 
 def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_frames=None,
@@ -211,6 +301,8 @@ def _write_rows(path: Path, rows: dict) -> None:
 def _rmse_plot(path: Path, scene: str, rows: dict) -> None:
     fig, ax = plt.subplots(figsize=(8, 3.5), dpi=110)
     for name, rs in rows.items():
+        if not any(r["rmse_d"] > 0 for r in rs):  # `exact`: zero by construction, not drawable
+            continue
         ax.plot([r["frame"] for r in rs], [r["rmse_d"] for r in rs], label=name,
                 color=COLORS.get(name), lw=1.2)
     ax.set_xlabel("frame")
@@ -263,17 +355,60 @@ def find_models(models_dir: Path) -> dict[str, Path]:
     return {m: found[m] for m in order}
 
 
+def training_scenes(path: Path) -> list[str]:
+    """The scenes a model file says it was trained on (its dataset's scenes)."""
+    from .modelfile import load_model_file
+
+    _, meta = load_model_file(path)
+    tr = meta.get("training", {})
+    scenes = tr.get("dataset_scenes") if isinstance(tr, dict) else None
+    return [str(s) for s in scenes] if isinstance(scenes, list) else []
+
+
+def training_runs(path: Path) -> list[Path]:
+    """The simulation files of the dataset a model file was trained on, those still there."""
+    import h5py
+
+    from .modelfile import load_model_file
+
+    _, meta = load_model_file(path)
+    tr = meta.get("training", {})
+    data = Path(tr.get("dataset", "")) if isinstance(tr, dict) and tr.get("dataset") else None
+    if data is None or not data.is_file():
+        return []
+    with h5py.File(data, "r") as f:
+        runs = [Path(p) for p in json.loads(f.attrs.get("source_files", "[]"))]
+    return [r for r in runs if r.is_file()]
+
+
 def evaluate(models_dir, scenes, out, runs_dir=None, frames=600, progress=True,
-             overlay_frames=None, animate=True, train_scenes=("train",)) -> list[dict]:
-    """Evaluate every model in `models_dir` on `scenes`; writes per-scene files and the
-    summary into `out`. Refuses scenes that were used for training."""
+             overlay_frames=None, animate=True, train_runs=None, baselines=True) -> list[dict]:
+    """Evaluate every model in `models_dir` on `scenes`, beside the `constant` and `exact`
+    baselines (fitted on `train_runs`, by default the simulation files of the first model's
+    dataset); writes per-scene files and the summary into `out`. Refuses scenes that any
+    model records among its training scenes."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    clash = sorted(set(scenes) & set(train_scenes))
+    clash = sorted({Path(s).stem for s in scenes} & {"train"})
     if clash:
         raise ValueError(f"scene(s) {clash} were used for training and cannot be test scenes")
+    models = find_models(Path(models_dir))
+    for name, path in models.items():
+        clash = sorted({Path(s).stem for s in scenes} & {Path(s).stem for s in
+                                                          training_scenes(path)})
+        if clash:
+            raise ValueError(f"scene(s) {clash} were used to train model {name!r} and cannot be "
+                             "test scenes")
+    preds = [model_predictor(name, path) for name, path in models.items()]
+    if baselines:
+        runs = [Path(r) for r in train_runs] if train_runs else training_runs(next(iter(models.values())))
+        if not runs:
+            raise ValueError("cannot fit the constant and exact baselines: the training runs of "
+                             "the models' dataset are gone (pass --train-runs, or --no-baselines)")
+        with open_run(runs[0]) as f:
+            d = float(f.attrs["d"])
+        preds += fit_baselines(runs, d)
+    out.mkdir(parents=True, exist_ok=True)
     runs_dir = Path(runs_dir) if runs_dir else out / "runs"
-    preds = [model_predictor(name, path) for name, path in find_models(Path(models_dir)).items()]
     summaries = []
     for scene in scenes:
         run = ensure_run(scene, runs_dir, frames, progress)

@@ -59,6 +59,7 @@ __all__ = [
     "FORMAT_VERSION",
     "expected_shapes",
     "load_model_file",
+    "model_bytes",
     "predict_numpy",
     "save_model",
     "set_offset",
@@ -194,8 +195,15 @@ def _validate(tensors: Mapping[str, np.ndarray], meta: dict[str, Any], where: st
         raise ValueError(f"{where}: lstm model file needs a positive 'window'")
 
 
-def save_model(
-    path: str | os.PathLike[str],
+def save_model(path: str | os.PathLike[str], arch: str, tensors: Mapping[str, np.ndarray],
+               **meta: Any) -> Path:
+    """Write a model file atomically and return its path (arguments as :func:`model_bytes`)."""
+    path = Path(path)
+    _atomic_write_bytes(path, model_bytes(arch, tensors, where=f"save_model({path})", **meta))
+    return path
+
+
+def model_bytes(
     arch: str,
     tensors: Mapping[str, np.ndarray],
     *,
@@ -211,15 +219,15 @@ def save_model(
     training: Mapping[str, Any],
     hidden_size: int | None = None,
     window: int | None = None,
-) -> Path:
-    """Write a model file atomically and return its path.
+    where: str = "model_bytes",
+) -> bytes:
+    """The bytes of a model file (safetensors with the metadata above).
 
     ``tensors`` maps names to float arrays (cast to contiguous float32); ``feature_mean`` and
     ``feature_std`` have one value per feature (feature units); ``target_mean``,
     ``target_std`` and ``offset_c`` are in metres. ``hidden_size`` and ``window`` are
     required for ``arch="lstm"``. Raises ``ValueError`` when the pieces do not fit together.
     """
-    path = Path(path)
     arrays = {k: np.ascontiguousarray(np.asarray(v, dtype=np.float32)) for k, v in tensors.items()}
     meta: dict[str, Any] = {
         "format": FORMAT_TAG,
@@ -241,14 +249,13 @@ def save_model(
             raise ValueError("save_model: arch 'lstm' needs hidden_size and window")
         meta["hidden_size"] = int(hidden_size)
         meta["window"] = int(window)
-    _validate(arrays, meta, f"save_model({path})")
+    _validate(arrays, meta, where)
     strings = {
         k: (v if isinstance(v, str) else json.dumps(v, allow_nan=False)) for k, v in meta.items()
     }
     from safetensors.numpy import save
 
-    _atomic_write_bytes(path, save(arrays, metadata=strings))
-    return path
+    return save(arrays, metadata=strings)
 
 
 def _parse_header(raw: bytes, where: str) -> dict[str, Any]:

@@ -103,6 +103,15 @@ __all__ = [
 # --------------------------------------------------------------------------------------
 # helpers
 
+_LOSS_KIND_TITLE = {"lstm": " — teacher-forced loss"}
+
+
+def loss_kind(arch: str) -> str:
+    """What a model's training and validation losses measure. The LSTM's window carries the
+    true previous φ (teacher forcing), so its losses are not comparable one to one with the
+    MLPs' (which see one frame's features) nor with its own rollout error."""
+    return "teacher-forced" if arch == "lstm" else "per particle"
+
 
 def resolve_device(device: str) -> torch.device:
     """``"auto"`` -> CUDA when available, else CPU; anything else as torch understands it."""
@@ -406,6 +415,7 @@ def train(
         "n_val": int(Zv.shape[0]),
         "seed": int(seed),
         "loss_units": LOSS_UNITS,
+        "loss_kind": loss_kind(arch),
         "target_std_m": t_std,
         "torch_version": torch.__version__,
         "defaults": dict(DEFAULTS),
@@ -625,7 +635,8 @@ def train(
         window=window if arch == "lstm" else None,
     )
     csv_path, png_path = _write_loss_files(
-        history, out_path, f"{arch} ({', '.join(features)})", best_epoch
+        history, out_path, f"{arch} ({', '.join(features)}){_LOSS_KIND_TITLE.get(arch, '')}",
+        best_epoch,
     )
     summary.update(
         {

@@ -3,7 +3,7 @@
 
 use isotrack_core::{Scene, Simulation};
 
-fn run(text: &str) {
+fn run(text: &str) -> Simulation {
     let scene = Scene::parse(text, None).unwrap();
     let mut sim = Simulation::new(&scene, 0).unwrap();
     let n0 = sim.len();
@@ -27,6 +27,7 @@ fn run(text: &str) {
         "{}: {} particles, t = {:.2} s after 20000 steps",
         scene.file.name, n0, sim.time
     );
+    sim
 }
 
 macro_rules! scene_test {
@@ -60,5 +61,10 @@ polygon = [[0.3, 0.3], [0.7, 0.3], [0.5, 0.5]]
 [[obstacle]]
 rect = { min = [0.0, 0.0], max = [0.15, 0.2] }
 "#;
-    run(text);
+    // Leak: `run` checks that no particle is inside an obstacle or outside the domain.
+    let sim = run(text);
+    // Trap: after 20 000 steps (3.6 s) the fluid has slid off the triangle's 45° slopes into
+    // the pool below it (surface at ~0.22 m); a sticky boundary would hold particles on them.
+    let highest = sim.x_by_id.iter().map(|x| x[1] as f64).fold(f64::MIN, f64::max);
+    assert!(highest < 0.3, "a particle is held at y = {highest} m, on the triangle (base 0.3 m)");
 }

@@ -67,14 +67,17 @@ class Catalog:
             d = Path(models_dir)
             if not d.is_dir():
                 raise NotADirectoryError(f"models directory not found: {d}")
-            for f in sorted(d.glob("*.safetensors")):
+            # The study's fitted baselines (models/baselines/) are offered beside the models.
+            for f in sorted(d.glob("*.safetensors")) + sorted(d.glob("baselines/*.safetensors")):
                 try:
                     self._add_model(f)
                 except (ValueError, RuntimeError, OSError) as e:
                     log.warning("skipping model %s: %s", f, str(e).splitlines()[0])
         if model is not None:
             if isinstance(model, Model):
-                start_model = self._add_loaded(model, Path(model.path or "model"))
+                # A model built in memory (e.g. `isotrack.constant_model`) goes by its name.
+                name = getattr(model, "name", None) or "model"
+                start_model = self._add_loaded(model, Path(model.path or name))
             else:
                 start_model = self._add_model(Path(model))
         elif self.models:
