@@ -20,6 +20,7 @@ milliseconds. Without ``--model`` a proposed model is fitted for a few seconds o
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import multiprocessing
 import os
@@ -105,18 +106,53 @@ def dam_break(n: int, seed: int = 0):
     return Simulation.from_scene("dam_break", spacing=d, seed=seed)
 
 
-#: Above this many particles a section advances a fixed number of steps instead of whole
-#: frames (steps per frame grow like 1/d: about 2400 at 1M particles).
+#: Above this many particles the displayed-frame section is skipped (steps per frame grow
+#: like 1/d: about 2400 at 1M particles).
 FRAME_MAX = 20_000
+#: Simulated time of the developed flow every section is measured on: the dam break has hit
+#: the far wall and splashes (the initial column would flatter every surface stage).
+DEVELOPED_T = 0.5
+#: The most particles simulated to DEVELOPED_T directly (~20 s at 12k on two cores); larger
+#: frames refine such a developed frame k×k (below).
+DEVELOP_MAX = 12_000
 
 
-def advance(sim, frames: int, steps: int = 20) -> None:
-    """Move a simulation on: ``frames`` frames when small, else ``steps`` time steps."""
-    if len(sim) <= FRAME_MAX:
-        sim.step_frame(frames)
-    else:
-        for _ in range(steps):
-            sim.step()
+@functools.lru_cache(maxsize=8)
+def _developed_state(n: int) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """Positions, velocities, spacing and refinement k of a dam break with about ``n``
+    particles at t = DEVELOPED_T. Up to DEVELOP_MAX particles it is simulated; beyond, a
+    dam break of about n/k² particles is simulated to DEVELOPED_T and every particle is
+    replaced by a k×k block at spacing d/k with its velocity (the splash geometry of the
+    coarse run, resolved at the fine spacing; simulating 0.5 s at 1M particles would take
+    hours: about 70 000 CFL steps)."""
+    k = max(1, int(np.ceil(np.sqrt(n / DEVELOP_MAX))))
+    sim = dam_break(max(1, round(n / (k * k))))
+    frames = int(np.ceil(DEVELOPED_T / sim.params["frame_dt"] - 1e-9))
+    sim.step_frame(frames)
+    d = sim.params["d"]
+    x = np.array(sim.positions, dtype=np.float64)
+    v = np.array(sim.velocities, dtype=np.float64)
+    if k > 1:
+        off = ((np.arange(k) + 0.5) / k - 0.5) * d
+        grid = np.stack(np.meshgrid(off, off, indexing="xy"), -1).reshape(-1, 2)
+        x = (x[:, None, :] + grid[None, :, :]).reshape(-1, 2)
+        v = np.repeat(v, k * k, axis=0)
+        x0, y0, x1, y1 = sim.params["domain"]
+        eps = 1e-3 * d / k
+        x[:, 0] = np.clip(x[:, 0], x0 + eps, x1 - eps)
+        x[:, 1] = np.clip(x[:, 1], y0 + eps, y1 - eps)
+    return x, v, d / k, k
+
+
+def developed(n: int):
+    """A dam-break simulation with about ``n`` particles after DEVELOPED_T of simulated
+    time (see `_developed_state`); `.bench_refined` is the refinement k (1: simulated)."""
+    from . import Simulation
+
+    x, v, d, k = _developed_state(n)
+    sim = Simulation.from_state("dam_break", x, v, spacing=d)
+    sim.bench_refined = k
+    return sim
 
 
 def domain_grid(params: dict, factor: float = 0.5) -> tuple[tuple[float, float], float, tuple]:
@@ -186,14 +222,13 @@ def fit_quick_model(path: Path, steps: int = 1500, frames: int = 60, seed: int =
 def bench_sph(sizes, repeats: int) -> list[dict]:
     rows = []
     for n in sizes:
-        sim = dam_break(n)
-        sim.step(3)
+        sim = developed(n)
         # Several steps per call below 20k particles: a call from Python hands the work to
         # the thread pool once, and at 1.5k that hand-off was up to half of a lone step.
         k = max(1, 20_000 // len(sim))
         t = timeit(lambda: sim.step(k), repeats, min_sample=0.02) / k
         rows.append({"n": len(sim), "step_s": t, "steps_per_call": k,
-                     "particle_steps_per_s": len(sim) / t})
+                     "particle_steps_per_s": len(sim) / t, "refined": sim.bench_refined})
     return rows
 
 
@@ -204,8 +239,7 @@ def bench_zb(sizes, repeats: int, ref_max: int) -> tuple[list[dict], list[dict]]
 
     parts, grids = [], []
     for n in sizes:
-        sim = dam_break(n)
-        advance(sim, 2)
+        sim = developed(n)
         p = sim.params
         pos = np.array(sim.positions, dtype=np.float64)
         origin, dx, shape = domain_grid(p)
@@ -235,9 +269,10 @@ def bench_zb(sizes, repeats: int, ref_max: int) -> tuple[list[dict], list[dict]]
     return parts, grids
 
 
-def bench_contour(sizes, repeats: int) -> list[dict]:
-    """Marching squares on the ZB grid (dx = d/2 and d/4): isotrack vs scikit-image's
-    `find_contours`, the contouring people reach for in Python (skipped when absent)."""
+def bench_contour(sizes, repeats: int, tmp: Path) -> list[dict]:
+    """Marching squares on the ZB grid (dx = d/2 and d/4): isotrack (all threads and one)
+    vs scikit-image's `find_contours` (one thread), the contouring people reach for in
+    Python (skipped when absent)."""
     import isotrack
 
     try:
@@ -246,8 +281,7 @@ def bench_contour(sizes, repeats: int) -> list[dict]:
         find_contours = None
     rows = []
     for n in sizes:
-        sim = dam_break(n)
-        advance(sim, 2)
+        sim = developed(n)
         p = sim.params
         for factor in (0.5, 0.25):
             origin, dx, shape = domain_grid(p, factor)
@@ -256,13 +290,38 @@ def bench_contour(sizes, repeats: int) -> list[dict]:
             field = isotrack.zhu_bridson_grid(sim.positions, p["radius"], p["R"], origin, dx,
                                               shape)
             row = {"n": len(sim), "nodes": field.size, "dx_over_d": factor,
-                   "isotrack_s": timeit(lambda: isotrack.isolines(field, origin, dx), repeats)}
+                   "isotrack_s": timeit(lambda: isotrack.isolines(field, origin, dx), repeats),
+                   "isotrack_1t_s": _contour_one_thread(field, origin, dx, repeats, tmp)}
             if find_contours is not None:
+                # scikit-image contours on one thread: the equal-thread ratio is speedup_1t.
                 row["reference_s"] = timeit(lambda: find_contours(field, 0.0),
                                             max(1, min(repeats, 3)))
                 row["speedup"] = row["reference_s"] / row["isotrack_s"]
+                row["speedup_1t"] = row["reference_s"] / row["isotrack_1t_s"]
             rows.append(row)
     return rows
+
+
+def _contour_one_thread(field, origin, dx, repeats: int, tmp: Path) -> float:
+    """isotrack's marching squares on one thread, timed in a worker process (rayon's pool
+    size is fixed per process by RAYON_NUM_THREADS)."""
+    path = tmp / "contour_field.npy"
+    np.save(path, field)
+    spec = {"field": str(path), "origin": list(origin), "dx": dx, "repeats": repeats}
+    env = dict(os.environ, RAYON_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-m", "isotrack.bench", "--contour-worker",
+                        json.dumps(spec)], env=env, capture_output=True, text=True, check=False)
+    if r.returncode != 0:
+        raise RuntimeError(f"contour worker failed: {r.stderr.strip()[-500:]}")
+    return float(json.loads(r.stdout.strip().splitlines()[-1])["s"])
+
+
+def _contour_worker(spec: dict) -> dict:
+    import isotrack
+
+    field = np.load(spec["field"])
+    origin, dx = tuple(spec["origin"]), float(spec["dx"])
+    return {"s": timeit(lambda: isotrack.isolines(field, origin, dx), int(spec["repeats"]))}
 
 
 ENGINES = ("rust", "torch", "onnxruntime")
@@ -360,8 +419,7 @@ def bench_reconstruction_and_frame(model_path: Path, sizes, repeats: int, ref_ma
     model = isotrack.load_model(model_path)
     recon, frames = [], []
     for n in sizes:
-        sim = dam_break(n)
-        advance(sim, 2)
+        sim = developed(n)
         p = sim.params
         pos = np.array(sim.positions, dtype=np.float64)
         origin, dx, shape = domain_grid(p)
@@ -416,9 +474,7 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
     model = isotrack.load_model(model_path)
     rows = []
     for n in sizes:
-        sim = dam_break(n)
-        # 5 frames (a moving front) up to FRAME_MAX particles, 20 steps (the column) beyond.
-        advance(sim, 5)
+        sim = developed(n)
         p = sim.params
         d, R, r = p["d"], p["R"], p["radius"]
         pos = np.array(sim.positions, dtype=np.float64)
@@ -538,7 +594,7 @@ def run_bench(sizes=DEFAULT_SIZES, repeats: int = 5, quick: bool = False, model=
         sections = (
             ("sph", lambda: bench_sph(sizes, repeats)),
             ("zb", lambda: bench_zb(sizes, repeats, ref_max)),
-            ("contour", lambda: bench_contour(sizes, repeats)),
+            ("contour", lambda: bench_contour(sizes, repeats, tmp)),
             ("inference", lambda: bench_inference(model, onnx_path, sizes, repeats)),
             ("reconstruction", lambda: bench_reconstruction_and_frame(
                 model, sizes, repeats, ref_max)),
@@ -592,9 +648,9 @@ def targets(res: dict) -> list[dict]:
             s["particle_steps_per_s"] >= 5e6)
     nb = _at(res["narrowband"], 1_000_000)
     if nb:
-        v = max(g["speedup_vs_full"] for g in nb["gates"].values() if g["hausdorff_d"] <= 0.05)
-        add(f"narrow-band isolines >= 10x full grid at {nb['n']} particles (best exact gate)",
-            v, ">= 10", v >= 10)
+        v = max(g["speedup_with_gate"] for g in nb["gates"].values() if g["hausdorff_d"] <= 0.05)
+        add(f"narrow-band isolines incl. the gate >= 10x full grid at {nb['n']} particles "
+            "(best exact gate, developed flow)", v, ">= 10", v >= 10)
     fr = _at(res["frame"], 1500)
     if fr:
         add(f"learned isolines of one displayed frame (ms), {fr['n']} particles",
@@ -622,20 +678,28 @@ def markdown(res: dict) -> str:
     m = res["machine"]
     L = [f"**Machine:** {m['cpu']}, {m['cores_usable']} usable cores, SIMD {m['simd_level']} "
          f"({' '.join(m['simd'])}); isotrack {m['isotrack']}, repeats {res['repeats']}.", ""]
-    L += ["| SPH (dam break) | N | step | particle-steps/s |", "|---|---|---|---|"]
-    L += [f"| | {r['n']} | {_fmt(r['step_s'], 'ms')} | {r['particle_steps_per_s']:.3g} |"
-          for r in res["sph"]]
+    L += [f"Every section runs on a dam break after {DEVELOPED_T} s of simulated time "
+          f"(simulated directly up to {DEVELOP_MAX} particles; larger frames refine such a "
+          "developed frame k×k, the 'refined' column).", ""]
+    L += ["| SPH (dam break) | N | refined | step | particle-steps/s |", "|---|---|---|---|---|"]
+    L += [f"| | {r['n']} | {r.get('refined', 1)}×{r.get('refined', 1)} | "
+          f"{_fmt(r['step_s'], 'ms')} | {r['particle_steps_per_s']:.3g} |" for r in res["sph"]]
     L += ["", "| ZB φ at particles | N | isotrack | numpy/scipy | speedup |", "|---|---|---|---|---|"]
     L += [f"| | {r['n']} | {_fmt(r['isotrack_s'], 'ms')} | "
           f"{_fmt(r.get('reference_s'), 'ms')} | {_fmt(r.get('speedup'))} |"
           for r in res["zb_particles"]]
-    for key, title, ref in (("zb_grid", "ZB φ on grid", "numpy/scipy"),
-                            ("contour", "Marching squares", "scikit-image")):
-        L += ["", f"| {title} | N | dx | nodes | isotrack | {ref} | speedup |",
-              "|---|---|---|---|---|---|---|"]
-        L += [f"| | {r['n']} | d/{round(1 / r['dx_over_d'])} | {r['nodes']} | "
-              f"{_fmt(r['isotrack_s'], 'ms')} | {_fmt(r.get('reference_s'), 'ms')} | "
-              f"{_fmt(r.get('speedup'))} |" for r in res.get(key, [])]
+    L += ["", "| ZB φ on grid | N | dx | nodes | isotrack | numpy/scipy | speedup |",
+          "|---|---|---|---|---|---|---|"]
+    L += [f"| | {r['n']} | d/{round(1 / r['dx_over_d'])} | {r['nodes']} | "
+          f"{_fmt(r['isotrack_s'], 'ms')} | {_fmt(r.get('reference_s'), 'ms')} | "
+          f"{_fmt(r.get('speedup'))} |" for r in res.get("zb_grid", [])]
+    L += ["", "| Marching squares | N | dx | nodes | isotrack (all threads) | isotrack (1 thread) "
+          "| scikit-image (1 thread) | speedup | speedup, equal threads |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    L += [f"| | {r['n']} | d/{round(1 / r['dx_over_d'])} | {r['nodes']} | "
+          f"{_fmt(r['isotrack_s'], 'ms')} | {_fmt(r.get('isotrack_1t_s'), 'ms')} | "
+          f"{_fmt(r.get('reference_s'), 'ms')} | {_fmt(r.get('speedup'))} | "
+          f"{_fmt(r.get('speedup_1t'))} |" for r in res.get("contour", [])]
     L += ["", "| Inference (5-64-32-1) | rows | threads | Rust rows/s | PyTorch rows/s | "
           "ORT rows/s | Rust/ORT | Rust/PyTorch |", "|---|---|---|---|---|---|---|---|"]
     L += [f"| | {r['rows']} | {r['threads']} | {r['rust_rows_per_s']:.3g} | "
@@ -705,6 +769,9 @@ def register(subparsers) -> None:
 def _main(argv: list[str]) -> int:
     if argv[:1] == ["--worker"]:
         print(json.dumps(_inference_worker(json.loads(argv[1]))))
+        return 0
+    if argv[:1] == ["--contour-worker"]:
+        print(json.dumps(_contour_worker(json.loads(argv[1]))))
         return 0
     ap = argparse.ArgumentParser(prog="python -m isotrack.bench")
     sub = ap.add_subparsers(dest="command", required=True)

@@ -149,6 +149,42 @@ impl Simulation {
     /// Build from a validated scene: fluid particles from the scene's shapes (seeded jitter).
     pub fn new(scene: &Scene, seed: u64) -> Result<Self> {
         let (x0, v0) = scene.initial_particles(seed)?;
+        Self::build(scene, x0, v0)
+    }
+
+    /// Build from a scene (domain, obstacles, physics, resolution) with the given fluid
+    /// particles instead of its shapes: positions (m) and velocities (m/s), one per particle.
+    /// Every particle must be finite and inside the domain and outside every obstacle.
+    pub fn with_particles(scene: &Scene, x: &[[f64; 2]], v: &[[f64; 2]]) -> Result<Self> {
+        if x.len() != v.len() {
+            return Err(Error::InvalidInput(format!(
+                "{} positions but {} velocities",
+                x.len(),
+                v.len()
+            )));
+        }
+        let p = &scene.params;
+        for (i, (q, u)) in x.iter().zip(v).enumerate() {
+            if !(q[0].is_finite() && q[1].is_finite() && u[0].is_finite() && u[1].is_finite()) {
+                return Err(Error::InvalidInput(format!("particle {i} is not finite")));
+            }
+            if q[0] < p.domain_min[0] || q[0] > p.domain_max[0] || q[1] < p.domain_min[1] || q[1] > p.domain_max[1] {
+                return Err(Error::InvalidInput(format!(
+                    "particle {i} at ({}, {}) is outside the domain",
+                    q[0], q[1]
+                )));
+            }
+            if scene.obstacles.iter().any(|o| o.contains(*q)) {
+                return Err(Error::InvalidInput(format!(
+                    "particle {i} at ({}, {}) is inside an obstacle",
+                    q[0], q[1]
+                )));
+            }
+        }
+        Self::build(scene, x.to_vec(), v.to_vec())
+    }
+
+    fn build(scene: &Scene, x0: Vec<[f64; 2]>, v0: Vec<[f64; 2]>) -> Result<Self> {
         let params = scene.params.clone();
         let kernels = Kernels::new(params.h as f32);
         let boundary = Boundary::new(&params, &scene.obstacles);

@@ -66,5 +66,8 @@ rect = { min = [0.0, 0.0], max = [0.15, 0.2] }
     // Trap: after 20 000 steps (3.6 s) the fluid has slid off the triangle's 45° slopes into
     // the pool below it (surface at ~0.22 m); a sticky boundary would hold particles on them.
     let highest = sim.x_by_id.iter().map(|x| x[1] as f64).fold(f64::MIN, f64::max);
-    assert!(highest < 0.3, "a particle is held at y = {highest} m, on the triangle (base 0.3 m)");
+    assert!(
+        highest < 0.3,
+        "a particle is held at y = {highest} m, on the triangle (base 0.3 m)"
+    );
 }

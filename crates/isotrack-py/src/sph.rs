@@ -44,15 +44,39 @@ unsafe fn view1<'py, T: numpy::Element>(
 
 #[pymethods]
 impl Simulation {
-    /// Build from a scene's TOML text; `spacing` (m) overrides its resolution.
+    /// Build from a scene's TOML text; `spacing` (m) overrides its resolution. With
+    /// `positions` and `velocities` ((N, 2) float64) the fluid is those particles instead of
+    /// the scene's shapes.
     #[new]
-    #[pyo3(signature = (toml_text, spacing=None, seed=0))]
-    fn new(py: Python<'_>, toml_text: &str, spacing: Option<f64>, seed: u64) -> PyResult<Self> {
+    #[pyo3(signature = (toml_text, spacing=None, seed=0, positions=None, velocities=None))]
+    fn new(
+        py: Python<'_>,
+        toml_text: &str,
+        spacing: Option<f64>,
+        seed: u64,
+        positions: Option<PyReadonlyArray2<'_, f64>>,
+        velocities: Option<PyReadonlyArray2<'_, f64>>,
+    ) -> PyResult<Self> {
         let text = toml_text.to_string();
+        let rows = |a: &PyReadonlyArray2<'_, f64>, what: &str| -> PyResult<Vec<[f64; 2]>> {
+            let v = a.as_array();
+            if v.ncols() != 2 {
+                return Err(PyValueError::new_err(format!("{what} must have shape (N, 2)")));
+            }
+            Ok(v.rows().into_iter().map(|r| [r[0], r[1]]).collect())
+        };
+        let state = match (positions, velocities) {
+            (Some(x), Some(v)) => Some((rows(&x, "positions")?, rows(&v, "velocities")?)),
+            (None, None) => None,
+            _ => return Err(PyValueError::new_err("give both positions and velocities, or neither")),
+        };
         py.detach(|| {
             guard(|| {
                 let scene = Scene::parse(&text, spacing)?;
-                let sim = CoreSim::new(&scene, seed)?;
+                let sim = match &state {
+                    Some((x, v)) => CoreSim::with_particles(&scene, x, v)?,
+                    None => CoreSim::new(&scene, seed)?,
+                };
                 Ok(Simulation { sim, scene })
             })
         })
