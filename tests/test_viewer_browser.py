@@ -13,9 +13,9 @@ import time
 import urllib.request
 from pathlib import Path
 
+import isotrack
 import numpy as np
 import pytest
-from isotrack.modelfile import save_model
 from isotrack.scenes import SCENE_DIR
 from isotrack.viewer import server
 
@@ -54,13 +54,7 @@ def live(tmp_path_factory):
     models = d / "models"
     models.mkdir()
     # φ̂ ≡ −r with c = −0.25 d: the learned isoline runs just outside the ground-truth one.
-    save_model(
-        models / "constant.safetensors", "linear",
-        {"layers.0.weight": np.zeros((1, 5)), "layers.0.bias": np.zeros(1)},
-        layers=[5, 1], activation="none", negative_slope=0.0,
-        features=["x", "y", "p", "rho", "N"], feature_mean=np.zeros(5), feature_std=np.ones(5),
-        target_mean=-0.01, target_std=1.0, offset_c=-0.005, training={"test": True},
-    )
+    isotrack.constant_model(-0.01, offset_c=-0.005).save(models / "constant.safetensors")
     app = server.create_app(d / "pool_still.toml", models_dir=models, debug=True)
     with server.BackgroundServer(app) as srv:
         yield srv

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from . import (
-    Simulation,
     isolines,
     load_model,
     reconstruct_grid,
@@ -93,8 +92,8 @@ def _ablation_ranking(csv_path: Path) -> str:
     ours = sorted((k for k in rows if k != "none"), key=rows.get, reverse=True)
     paper = sorted((k for k in PAPER_TABLE2 if k != "none"), key=PAPER_TABLE2.get, reverse=True)
     rel = ", ".join(f"{k} {rows[k] / rows['none']:.2f}x" for k in ours)
-    return (f"Here, validation loss relative to all features, largest first: {rel}. Order of "
-            f"harm here: {' > '.join(ours)}; in the paper: {' > '.join(paper)}.")
+    return (f"Seed 0, validation loss relative to all features, largest first: {rel}. Order "
+            f"of harm in seed 0: {' > '.join(ours)}; in the paper: {' > '.join(paper)}.")
 
 
 def _done(path: Path) -> bool:
@@ -324,15 +323,14 @@ def _median_time(fn, repeats=3) -> float:
 
 
 def timings(models_dir: Path, sizes) -> dict:
-    """Per-frame cost of each stage at each size (dam break with a resolution override),
+    """Per-frame cost of each stage at each size (the dam break after 0.5 s, `bench.developed`),
     and model file sizes and load-to-first-prediction times."""
+    from .bench import developed
+
     model = load_model(models_dir / "proposed.safetensors")
     rows = []
-    base = Simulation.from_scene("dam_break")
-    n0, d0 = len(base), base.params["d"]
     for n in sizes:
-        sim = Simulation.from_scene("dam_break", spacing=d0 * np.sqrt(n0 / n))
-        sim.step_frame(2)
+        sim = developed(n)  # the dam break after 0.5 s, as in `isotrack bench`
         p = sim.params
         dx = 0.5 * p["d"]
         origin, shape = domain_grid(p["domain"], dx)
