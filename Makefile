@@ -49,10 +49,10 @@ fuzz: ## long fuzz runs: proptest 100k cases per target, then libFuzzer 60 s per
 soak: setup ## every scene at 10x particles for 20 000 steps with a mouse drag (slow)
 	$(PY) scripts/soak.py
 
-lint: setup ## rustfmt, clippy, ruff
+lint: setup ## rustfmt, clippy on every crate (the bindings too), ruff — one line width (120)
 	$(CARGO) fmt --all --check
-	$(CARGO) clippy --release -q -- -D warnings
-	$(VENV)/bin/ruff check python tests
+	$(CARGO) clippy --release -q --workspace --all-targets -- -D warnings
+	$(VENV)/bin/ruff check python tests scripts examples
 
 clean: ## remove build outputs
 	rm -rf target $(VENV) demo

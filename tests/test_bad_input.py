@@ -524,8 +524,8 @@ CLI_CASES = {
     "cli-evaluate-train-scene": ("evaluate --models {d}/goodmodels --scenes train --out "
                                  "{d}/sub/e", r"used for training and cannot be test scenes"),
     "cli-evaluate-corrupt-run": ("evaluate --models {d}/goodmodels --scenes {d}/tiny.toml "
-                                 "--frames 3 --runs-dir {d}/badruns --out {d}/sub/e",
-                                 r"tiny.h5"),
+                                 "--frames 3 --runs-dir {d}/badruns --out {d}/sub/e "
+                                 "--no-baselines", r"tiny.h5"),
 }
 
 CLI_TIMEOUT = 60.0

@@ -11,7 +11,7 @@ from conftest import run_cli
 from isotrack.baselines import ConstantModel
 from isotrack.evaluate import _minimise_offset, constant_predictor, evaluate_scene, fit_baselines
 from isotrack.metrics import isoline_distance
-from isotrack.surface import ground_truth_isolines, track
+from isotrack.tracker import ground_truth_isolines, track
 
 
 @pytest.fixture(scope="module")

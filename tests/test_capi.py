@@ -73,6 +73,7 @@ def programs(libdir, tmp_path_factory) -> dict[str, Path]:
         "example": _compile("isotrack_example.c", d / "isotrack_example", libdir, static=True),
         "bad_args": _compile("bad_args.c", d / "bad_args", libdir, static=False),
         "bench": _compile("bench.c", d / "bench", libdir, static=False),
+        "tracker": _compile("tracker_example.c", d / "tracker_example", libdir, static=False),
     }
 
 
@@ -139,6 +140,53 @@ def test_example_matches_python(programs, frame):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
 
 
+def _parse_tracker(text: str) -> dict:
+    lines = text.splitlines()
+    assert lines[0] == f"version {isotrack.__version__}" and lines[-1] == "end"
+    out, at = {}, 1
+    for key in ("phi", "phi_hat"):
+        head, n = lines[at].split()
+        assert head == key
+        out[key] = np.array([float(v) for v in lines[at + 1: at + 1 + int(n)]])
+        at += 1 + int(n)
+    for key in ("truth", "learned"):
+        head, n_lines, _ = lines[at].split()
+        assert head == key
+        at += 1
+        polys = []
+        for _ in range(int(n_lines)):
+            count = int(lines[at].split()[2])
+            polys.append(np.array([[float(v) for v in ln.split()]
+                                   for ln in lines[at + 1: at + 1 + count]]).reshape(-1, 2))
+            at += 1 + count
+        out[key] = polys
+    assert lines[at].startswith("times ") and len(lines[at].split()) == 9
+    return out
+
+
+def test_tracker_through_the_c_abi_matches_the_python_tracker(programs, frame):
+    fr, frame_path, model_path = frame
+    r = _run([str(programs["tracker"]), str(model_path), str(frame_path), repr(fr["radius"])])
+    assert r.returncode == 0, r.stderr
+    got = _parse_tracker(r.stdout)
+    x = fr["features"]
+    particles = isotrack.tracker.Frame(
+        positions=np.ascontiguousarray(x[:, :2]), pressure=x[:, 2], density=x[:, 3],
+        neighbors=x[:, 4].astype(np.int32), params={})
+    params = {"d": fr["d"], "radius": fr["radius"], "R": fr["R"],
+              "domain": (*fr["origin"], fr["origin"][0] + (fr["shape"][1] - 1) * fr["dx"],
+                         fr["origin"][1] + (fr["shape"][0] - 1) * fr["dx"])}
+    tr = isotrack.Tracker(params, isotrack.load_model(model_path), dx_factor=fr["dx"] / fr["d"])
+    assert tr.grid[2] == tuple(fr["shape"])
+    want = tr.frame(particles)
+    np.testing.assert_array_equal(got["phi"], want.phi)
+    np.testing.assert_array_equal(got["phi_hat"], want.phi_hat)
+    for key in ("truth", "learned"):
+        assert len(got[key]) == len(getattr(want, key)) > 0
+        for a, b in zip(got[key], getattr(want, key), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_bad_arguments_return_documented_codes(programs, frame):
     _, _, model_path = frame
     r = _run([str(programs["bad_args"]), str(model_path)])
@@ -166,6 +214,7 @@ def test_valgrind_clean(programs, frame):
     for cmd in (
         [str(programs["example"]), str(model_path), str(frame_path)],
         [str(programs["bad_args"]), str(model_path)],
+        [str(programs["tracker"]), str(model_path), str(frame_path), "0.01"],
     ):
         r = _run(vg + cmd, timeout=300)
         assert r.returncode == 0, r.stderr[-4000:]

@@ -42,7 +42,7 @@ def test_cheating_model_gives_zero_rmse_and_minus_r_gives_zero_isoline_distance(
     assert s["minus_r"]["iou_mean"] == 1.0 and s["minus_r"]["flicker"] == 0.0
     # The metrics can fail: noise is clearly worse than the exact values.
     assert s["noise"]["rmse_mean_d"] > 0.2
-    # Exact φ_i with the calibrated offset c = −0.25 d follows ZB closely (DESIGN §6).
+    # Exact φ_i with the calibrated offset c = −0.25 d follows ZB closely (design.md §6).
     assert s["cheat_c"]["mean_dist_mean_d"] < 0.1
     assert s["noise"]["mean_dist_mean_d"] > 2 * s["cheat_c"]["mean_dist_mean_d"]
     assert s["noise"]["iou_mean"] < s["minus_r"]["iou_mean"]

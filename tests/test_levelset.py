@@ -9,7 +9,7 @@ import pytest
 
 
 def zb_brute(x, pts, radius, R):
-    """Brute-force Zhu–Bridson φ at query points x (M, 2), straight from DESIGN §2."""
+    """Brute-force Zhu–Bridson φ at query points x (M, 2), straight from design.md §2."""
     out = np.empty(len(x))
     for m, q in enumerate(x):
         d = np.linalg.norm(pts - q, axis=1)

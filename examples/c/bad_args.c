@@ -266,6 +266,63 @@ int main(int argc, char **argv) {
     check("main thread's error message unchanged",
           strcmp(main_msg, isotrack_last_error_message()) == 0 && strstr(main_msg, "features"));
 
+    /* ---- the tracker ---- */
+    IsotrackTracker *tr = (IsotrackTracker *)1;
+    expect("tracker_new NULL out", isotrack_tracker_new(0.01, 0.04, 0, 0, DX, 8, 8, NULL, NULL),
+           ISOTRACK_ERR_NULL_POINTER);
+    expect("tracker_new R = 0", isotrack_tracker_new(0.01, 0.0, 0, 0, DX, 8, 8, NULL, &tr),
+           ISOTRACK_ERR_INVALID_ARGUMENT);
+    check("tracker_new failure leaves *out NULL", tr == NULL);
+    expect("tracker_new zero grid", isotrack_tracker_new(0.01, 0.04, 0, 0, DX, 0, 8, NULL, &tr),
+           ISOTRACK_ERR_INVALID_ARGUMENT);
+    expect("tracker_new without a model", isotrack_tracker_new(0.01, 0.04, 0, 0, DX, 40, 40, NULL,
+                                                               &tr), ISOTRACK_OK);
+    float txy[8] = {0.1f, 0.1f, 0.11f, 0.1f, 0.1f, 0.11f, 0.11f, 0.11f};
+    float tp[4] = {0}, trho[4] = {1000, 1000, 1000, 1000};
+    int32_t tnb[4] = {3, 3, 3, 3};
+    double tphi[4];
+    expect("tracker_frame NULL tracker",
+           isotrack_tracker_frame(NULL, txy, tp, trho, tnb, 4, ISOTRACK_STAGE_PHI, tphi, NULL),
+           ISOTRACK_ERR_NULL_POINTER);
+    expect("tracker_frame unknown stage bit",
+           isotrack_tracker_frame(tr, txy, tp, trho, tnb, 4, 8, tphi, NULL),
+           ISOTRACK_ERR_INVALID_ARGUMENT);
+    expect("tracker_frame learned without a model",
+           isotrack_tracker_frame(tr, txy, tp, trho, tnb, 4, ISOTRACK_STAGE_LEARNED, NULL, NULL),
+           ISOTRACK_ERR_INVALID_ARGUMENT);
+    expect("tracker_frame NULL density",
+           isotrack_tracker_frame(tr, txy, tp, NULL, tnb, 4, ISOTRACK_STAGE_PHI, tphi, NULL),
+           ISOTRACK_ERR_NULL_POINTER);
+    float tnan[8] = {0.1f, NAN, 0.11f, 0.1f, 0.1f, 0.11f, 0.11f, 0.11f};
+    expect("tracker_frame NaN position",
+           isotrack_tracker_frame(tr, tnan, tp, trho, tnb, 4, ISOTRACK_STAGE_PHI, tphi, NULL),
+           ISOTRACK_ERR_INVALID_ARGUMENT);
+    expect("tracker_frame truth", isotrack_tracker_frame(tr, txy, tp, trho, tnb, 4,
+                                                         ISOTRACK_STAGE_PHI | ISOTRACK_STAGE_TRUTH,
+                                                         tphi, NULL), ISOTRACK_OK);
+    check("tracker phi of a 4-particle block is negative", tphi[0] < 0 && tphi[3] < 0);
+    size_t tnp = 0, tnl = 0;
+    expect("tracker_isolines truth size query",
+           isotrack_tracker_isolines(tr, ISOTRACK_STAGE_TRUTH, NULL, 0, NULL, 0, &tnp, &tnl),
+           ISOTRACK_OK);
+    check("tracker truth isoline is one closed loop", tnl == 1 && tnp > 4);
+    expect("tracker_isolines of a stage that did not run",
+           isotrack_tracker_isolines(tr, ISOTRACK_STAGE_LEARNED, NULL, 0, NULL, 0, &tnp, &tnl),
+           ISOTRACK_ERR_INVALID_ARGUMENT);
+    expect("tracker_isolines bad which",
+           isotrack_tracker_isolines(tr, 3, NULL, 0, NULL, 0, &tnp, &tnl),
+           ISOTRACK_ERR_INVALID_ARGUMENT);
+    double tiny_xy[2];
+    uint32_t tiny_off[1];
+    expect("tracker_isolines buffer too small",
+           isotrack_tracker_isolines(tr, ISOTRACK_STAGE_TRUTH, tiny_xy, 1, tiny_off, 1, &tnp, &tnl),
+           ISOTRACK_ERR_BUFFER_TOO_SMALL);
+    double ttimes[ISOTRACK_TRACKER_TIMES];
+    expect("tracker_times", isotrack_tracker_times(tr, ttimes), ISOTRACK_OK);
+    expect("tracker_times NULL out", isotrack_tracker_times(tr, NULL), ISOTRACK_ERR_NULL_POINTER);
+    isotrack_tracker_free(tr);
+    isotrack_tracker_free(NULL);
+
     free(features);
     isotrack_model_free(model);
     isotrack_model_free(NULL);

@@ -13,7 +13,7 @@ Frame file layout (little-endian, packed), as read by ``isotrack_example.c`` and
     uint32  ny, nx
 
 The grid covers the scene's domain with spacing ``dx_factor * d`` (``d/2``, the real-time
-setting of DESIGN §6, by default). The model has the ``proposed`` 5-64-32-1 shape with
+setting of design.md §6, by default). The model has the ``proposed`` 5-64-32-1 shape with
 random weights (it is a format and plumbing fixture, not a trained model).
 """
 
@@ -39,9 +39,7 @@ def frame_from_scene(scene: str = "dam_break", frames: int = 20, spacing: float 
     for _ in range(frames):
         sim.step_frame()
     p = sim.params
-    x0, y0, x1, y1 = p["domain"]
-    dx = dx_factor * p["d"]
-    shape = (int(math.ceil((y1 - y0) / dx)) + 1, int(math.ceil((x1 - x0) / dx)) + 1)
+    (x0, y0), dx, shape = isotrack.Tracker(p, dx_factor=dx_factor).grid  # the one grid
     return {
         "features": np.ascontiguousarray(sim.features(FEATURES), dtype=np.float32),
         "positions": np.ascontiguousarray(sim.positions, dtype=np.float64),

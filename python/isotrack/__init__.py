@@ -23,6 +23,7 @@ __all__ = [
     "FEATURES",
     "Model",
     "Simulation",
+    "Tracker",
     "builtin_names",
     "constant_model",
     "isolines",
@@ -46,7 +47,7 @@ def _radius_args(radius, n: int) -> tuple[float, np.ndarray | None]:
 
 
 def zhu_bridson_particles(positions, radius, R) -> np.ndarray:
-    """Zhu–Bridson φ_i = φ(x_i) of every particle, itself included (DESIGN §2).
+    """Zhu–Bridson φ_i = φ(x_i) of every particle, itself included (design.md §2).
 
     positions: (N, 2) float32/float64, metres; radius: particle radius r in metres (a float
     or (N,)); R: kernel radius in metres. Returns (N,) float64, metres (negative inside).
@@ -70,7 +71,7 @@ def zhu_bridson_grid(positions, radius, R, origin, dx, shape) -> np.ndarray:
 def reconstruct_grid(
     positions, phi_particles, radius, R, origin, dx, shape, offset=0.0, method="centroid", tau=None
 ) -> np.ndarray:
-    """Level set on a grid from per-particle values (the reconstruction M of DESIGN §6).
+    """Level set on a grid from per-particle values (the reconstruction M of design.md §6).
 
     method "centroid": φ(x) = |x − x̄(x)| + Σ w_i(x)(φ̂_i + offset) (exactly Zhu–Bridson when
     φ̂ ≡ −radius and offset = 0); "softmin": −τ log Σ exp(−(|x − x_i| + φ̂_i + offset)/τ),
@@ -227,4 +228,4 @@ def load_model(path: str | Path) -> Model:
 
 
 from .baselines import constant_model  # noqa: E402  (built on Model above)
-from .surface import track  # noqa: E402  (surface builds on the functions above)
+from .tracker import Tracker, track  # noqa: E402  (built on the functions above)

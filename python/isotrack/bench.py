@@ -34,6 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .metrics import isoline_distance
+from .tracker import Tracker
+
 DEFAULT_SIZES = (1500, 10_000, 100_000, 1_000_000)
 QUICK_SIZES = (300, 1500)
 #: The numpy/scipy reference grid is run up to this many particles (1M takes minutes).
@@ -155,28 +158,6 @@ def developed(n: int):
     return sim
 
 
-def domain_grid(params: dict, factor: float = 0.5) -> tuple[tuple[float, float], float, tuple]:
-    """The node grid covering the domain at dx = factor·d: (origin, dx, (ny, nx))."""
-    from .surface import domain_grid as covering
-
-    dx = factor * params["d"]
-    origin, shape = covering(params["domain"], dx)
-    return origin, dx, shape
-
-
-def hausdorff(a: list, b: list) -> float:
-    """Symmetric Hausdorff distance between two sets of polylines (their vertices), metres."""
-    from scipy.spatial import cKDTree
-
-    va = np.concatenate(a) if a else np.zeros((0, 2))
-    vb = np.concatenate(b) if b else np.zeros((0, 2))
-    if len(va) == 0 and len(vb) == 0:
-        return 0.0
-    if len(va) == 0 or len(vb) == 0:
-        return float("inf")
-    return float(max(cKDTree(vb).query(va)[0].max(), cKDTree(va).query(vb)[0].max()))
-
-
 def fit_quick_model(path: Path, steps: int = 1500, frames: int = 60, seed: int = 0) -> Path:
     """Fit the proposed 5-64-32-1 model for a few seconds on the ``train`` scene."""
     import torch
@@ -242,13 +223,13 @@ def bench_zb(sizes, repeats: int, ref_max: int) -> tuple[list[dict], list[dict]]
         sim = developed(n)
         p = sim.params
         pos = np.array(sim.positions, dtype=np.float64)
-        origin, dx, shape = domain_grid(p)
+        origin, dx, shape = Tracker(p).grid
         r, R = p["radius"], p["R"]
         row_p = {"n": len(pos), "isotrack_s": timeit(
             lambda: isotrack.zhu_bridson_particles(pos, r, R), repeats)}
         row_gs = []
         for factor in (0.5, 0.25):
-            origin, dx, shape = domain_grid(p, factor)
+            origin, dx, shape = Tracker(p, dx_factor=factor).grid
             row_gs.append({"n": len(pos), "nodes": shape[0] * shape[1], "dx_over_d": factor,
                            "isotrack_s": timeit(lambda: isotrack.zhu_bridson_grid(
                                pos, r, R, origin, dx, shape), repeats),
@@ -284,7 +265,7 @@ def bench_contour(sizes, repeats: int, tmp: Path) -> list[dict]:
         sim = developed(n)
         p = sim.params
         for factor in (0.5, 0.25):
-            origin, dx, shape = domain_grid(p, factor)
+            origin, dx, shape = Tracker(p, dx_factor=factor).grid
             if shape[0] * shape[1] > 60_000_000:
                 continue
             field = isotrack.zhu_bridson_grid(sim.positions, p["radius"], p["R"], origin, dx,
@@ -422,7 +403,7 @@ def bench_reconstruction_and_frame(model_path: Path, sizes, repeats: int, ref_ma
         sim = developed(n)
         p = sim.params
         pos = np.array(sim.positions, dtype=np.float64)
-        origin, dx, shape = domain_grid(p)
+        origin, dx, shape = Tracker(p).grid
         R, c = p["R"], model.offset_c
         phi_hat = model.predict(sim).astype(np.float64)
         field = isotrack.reconstruct_grid(pos, phi_hat, p["radius"], R, origin, dx, shape, c)
@@ -445,15 +426,13 @@ def bench_reconstruction_and_frame(model_path: Path, sizes, repeats: int, ref_ma
         fr["steps_per_frame"] = int(sim.steps - s0)
         fr["sim_frame_s"] = timeit(sim.step_frame, repeats, min_sample=0)
 
+        tr = Tracker(p, model)
+
         def truth():
-            q = sim.positions
-            return isotrack.isolines(
-                isotrack.zhu_bridson_grid(q, p["radius"], R, origin, dx, shape), origin, dx)
+            return tr.frame(sim, phi=False, learned=False).truth
 
         def learned():
-            f = isotrack.reconstruct_grid(sim.positions, model.predict(sim).astype(np.float64),
-                                          p["radius"], R, origin, dx, shape, c)
-            return isotrack.isolines(f, origin, dx)
+            return tr.frame(sim, phi=False, truth=False).learned
 
         fr["truth_isolines_s"] = timeit(truth, repeats)
         fr["learned_isolines_s"] = timeit(learned, repeats)
@@ -478,7 +457,7 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
         p = sim.params
         d, R, r = p["d"], p["R"], p["radius"]
         pos = np.array(sim.positions, dtype=np.float64)
-        origin, dx, shape = domain_grid(p)
+        origin, dx, shape = Tracker(p).grid
 
         def full_isolines():
             return isotrack.isolines(isotrack.zhu_bridson_grid(pos, r, R, origin, dx, shape),
@@ -514,7 +493,7 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
                 "indexed": info["indexed"], "gate_s": t_gate, "narrowband_s": t_nb,
                 "speedup_vs_full": t_full / t_nb,
                 "speedup_with_gate": t_full / (t_nb + t_gate),
-                "hausdorff_d": hausdorff(lines, nb_lines) / d}
+                "hausdorff_d": isoline_distance(lines, nb_lines, d)[1]}
         rows.append(row)
     return rows
 

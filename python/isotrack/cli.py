@@ -8,6 +8,8 @@ import signal
 import sys
 from pathlib import Path
 
+from .tracker import DX_FACTOR
+
 
 class CliError(Exception):
     """A user-facing error with a one-line message."""
@@ -260,8 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=_int_list, default=None, help="frame indices, e.g. 0,100,200")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--animate", action="store_true", help="also write an animated GIF of the run")
-    p.add_argument("--dx", type=_positive_float, default=0.25,
-                   help="grid spacing for the isoline in units of d (default 0.25)")
+    p.add_argument("--dx", type=_positive_float, default=DX_FACTOR,
+                   help=f"grid spacing for the isoline in units of d (default {DX_FACTOR}; "
+                        "0.25 is the reference grid)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_render)
 

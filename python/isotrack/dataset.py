@@ -1,6 +1,6 @@
 """Per-particle training datasets built from simulation HDF5 files (no PyTorch needed).
 
-Input: simulation files (DESIGN §5) with ``/positions (F, N, 2)``, ``/density (F, N)``,
+Input: simulation files (design.md §5) with ``/positions (F, N, 2)``, ``/density (F, N)``,
 ``/pressure (F, N)``, ``/neighbors (F, N) int32``, ``/phi (F, N)`` and attrs ``scene``,
 ``frames_completed`` (only the first ``frames_completed`` frames are used) and ``d``.
 

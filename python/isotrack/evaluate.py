@@ -1,6 +1,6 @@
 """`isotrack evaluate`: learned (red) against ground-truth (black) isolines on the test
 scenes — per-frame RMSE of φ̂, isoline distance (mean and Hausdorff, in d), IoU, flicker,
-overlays, an animation per scene and a summary table (paper §5, DESIGN §2)."""
+overlays, an animation per scene and a summary table (paper §5, design.md §2)."""
 
 from __future__ import annotations
 
@@ -16,12 +16,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import frame_features, isolines, load_model  # noqa: E402
+from . import frame_features, load_model  # noqa: E402
 from .baselines import CONSTANT, EXACT  # noqa: E402
 from .metrics import iou, isoline_distance, rmse  # noqa: E402
 from .progress import progress_bar  # noqa: E402
 from .simulate import open_run, simulate_to_h5  # noqa: E402
-from .surface import ground_truth_field, learned_field, read_frame  # noqa: E402
+from .tracker import DX_FACTOR, Tracker, read_frame  # noqa: E402
 
 MODEL_ORDER = ("linear", "one_layer", "proposed", "deep", "lstm")
 BASELINES = (CONSTANT, EXACT)
@@ -97,7 +97,7 @@ OFFSET_XTOL_D = 1e-3
 def fit_offset(runs, predict_run: Callable, d: float, max_frames=12, frame_span=600) -> float:
     """The calibration offset c (metres) minimising the mean symmetric isoline distance to
     ground truth over `max_frames` frames spread over the first `frame_span` frames of the
-    training runs (DESIGN §2; the paper added 0.1). A coarse grid over OFFSET_BOUNDS_D finds
+    training runs (design.md §2; the paper added 0.1). A coarse grid over OFFSET_BOUNDS_D finds
     the basin (the objective is piecewise smooth, not convex), then a bounded scalar
     minimisation refines it to OFFSET_XTOL_D·d. The span bounds the cost of the LSTM, whose
     predictions at frame k need the rollout over every frame before it."""
@@ -112,16 +112,17 @@ def _offset_objective(runs, predict_run, max_frames, frame_span) -> Callable[[fl
             n = min(int(f.attrs["frames_completed"]), frame_span)
             phis = predict_run(f, n)
             ks = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
+            tr = None
             for k in ks:
                 fr = read_frame(f, int(k))
-                gt, origin, dx = ground_truth_field(fr, 0.5)
-                cases.append((fr, phis[k], isolines(gt, origin, dx), origin, dx))
+                tr = tr or Tracker(fr.params)
+                cases.append((tr, fr, phis[k], tr.frame(fr, phi=False).truth))
 
     def objective(c: float) -> float:
         total = 0.0
-        for fr, phi, gl, origin, dx in cases:
-            lf, _, _ = learned_field(fr, phi, float(c), 0.5)
-            total += min(isoline_distance(isolines(lf, origin, dx), gl, fr.params["d"])[0], 10.0)
+        for tr, fr, phi, gl in cases:
+            ll = tr.frame(fr, phi=False, truth=False, phi_hat=phi, offset=float(c)).learned
+            total += min(isoline_distance(ll, gl, fr.params["d"])[0], 10.0)
         return total / max(len(cases), 1)
 
     return objective
@@ -178,7 +179,7 @@ def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: in
 
 
 def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: int,
-                  dx_factor=0.5) -> list[dict]:
+                  dx_factor=DX_FACTOR) -> list[dict]:
     """Mean metrics of each predictor over every `stride`-th of the first `frames` frames of
     a run, without pictures (the seed spread's evaluation). One row per predictor."""
     out = []
@@ -188,17 +189,20 @@ def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: i
         d = float(f.attrs["d"])
         ks = range(0, n, max(1, int(stride)))
         cases = []
+        tr = None
         for k in ks:
             fr = read_frame(f, k)
-            gt, origin, dx = ground_truth_field(fr, dx_factor)
-            cases.append((k, fr, gt, isolines(gt, origin, dx), origin, dx))
+            tr = tr or Tracker(fr.params, dx_factor=dx_factor)
+            t = tr.frame(fr, phi=False, fields=True)
+            cases.append((k, fr, t.truth_field, t.truth))
         for p in predictors:
             phis = p.predict(f, n)
             dist, ious, errs = [], [], []
-            for k, fr, gt, gl, origin, dx in cases:
-                lf, _, _ = learned_field(fr, phis[k], p.offset, dx_factor)
-                dist.append(isoline_distance(isolines(lf, origin, dx), gl, d)[0])
-                ious.append(iou(lf, gt))
+            for k, fr, gt, gl in cases:
+                lt = tr.frame(fr, phi=False, truth=False, fields=True, phi_hat=phis[k],
+                              offset=p.offset)
+                dist.append(isoline_distance(lt.learned, gl, d)[0])
+                ious.append(iou(lt.learned_field, gt))
                 errs.append(rmse(fr.phi, phis[k]) / d)
             out.append({"scene": scene, "model": p.name, "frames_evaluated": len(cases),
                         "mean_dist_mean_d": float(np.mean(dist)), "iou_mean": float(np.mean(ious)),
@@ -207,7 +211,7 @@ def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: i
 
 
 def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_frames=None,
-                   dx_factor=0.5, animate=True, progress=True) -> dict:
+                   dx_factor=DX_FACTOR, animate=True, progress=True) -> dict:
     """All metrics and pictures of one scene; returns {model: summary row}."""
     from .render import animate_run, frame_figure
 
@@ -221,14 +225,23 @@ def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_fr
         phis = {p.name: p.predict(f) for p in predictors}
         prev_truth, prev_learned = None, {}
         fl = {p.name: [] for p in predictors}
+        tr = Tracker(read_frame(f, 0).params, dx_factor=dx_factor) if n else None
+
+        def truth(fr):
+            t = tr.frame(fr, phi=False, fields=True)
+            return t.truth_field, t.truth
+
+        def learned(fr, p, k):
+            t = tr.frame(fr, phi=False, truth=False, fields=True, phi_hat=phis[p.name][k],
+                         offset=p.offset)
+            return t.learned_field, t.learned
+
         with progress_bar(f"evaluate {scene}", n, progress) as bar:
             for k in range(n):
                 fr = read_frame(f, k)
-                gt, origin, dx = ground_truth_field(fr, dx_factor)
-                gl = isolines(gt, origin, dx)
+                gt, gl = truth(fr)
                 for p in predictors:
-                    lf, _, _ = learned_field(fr, phis[p.name][k], p.offset, dx_factor)
-                    ll = isolines(lf, origin, dx)
+                    lf, ll = learned(fr, p, k)
                     mean_d, haus = isoline_distance(ll, gl, d)
                     rows[p.name].append({
                         "frame": k, "time": fr.time, "rmse": rmse(fr.phi, phis[p.name][k]),
@@ -245,12 +258,10 @@ def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_fr
         ks = overlay_frames if overlay_frames is not None else sorted({n // 4, n // 2, n - 1})
         for k in [k for k in ks if 0 <= k < n]:
             fr = read_frame(f, k)
-            gt, origin, dx = ground_truth_field(fr, dx_factor)
-            gl = isolines(gt, origin, dx)
+            _, gl = truth(fr)
             for p in predictors:
-                lf, _, _ = learned_field(fr, phis[p.name][k], p.offset, dx_factor)
                 fig, _ = frame_figure(fr, scene, obstacles, color_by="plain", lines_black=gl,
-                                      lines_red=isolines(lf, origin, dx),
+                                      lines_red=learned(fr, p, k)[1],
                                       title_extra=f" — {p.name} (red) vs ground truth (black)")
                 fig.savefig(out / f"{scene}_{p.name}_{k:05d}.png")
                 plt.close(fig)
@@ -258,9 +269,7 @@ def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_fr
             main = next((p for p in predictors if p.name == "proposed"), predictors[0])
 
             def overlay(k, fr):
-                gt, origin, dx = ground_truth_field(fr, dx_factor)
-                lf, _, _ = learned_field(fr, phis[main.name][k], main.offset, dx_factor)
-                return isolines(gt, origin, dx), isolines(lf, origin, dx)
+                return truth(fr)[1], learned(fr, main, k)[1]
 
             animate_run(f, out / f"{scene}_{main.name}.gif", obstacles, dx_factor, 60, progress,
                         overlay=overlay)

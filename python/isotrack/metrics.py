@@ -1,4 +1,4 @@
-"""Evaluation metrics of DESIGN §2: RMSE, isoline distance (symmetric mean and Hausdorff,
+"""Evaluation metrics of design.md §2: RMSE, isoline distance (symmetric mean and Hausdorff,
 in units of d), inside-region IoU and flicker. numpy + scipy (cKDTree)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Narrow-band isolines (DESIGN §7): evaluate the level set only near the surface.
+"""Narrow-band isolines (design.md §7): evaluate the level set only near the surface.
 
 A per-particle gate marks the particles near the surface; the level set (Zhu–Bridson, or the
 learned reconstruction M) is evaluated exactly at the grid nodes within ``band`` of them,

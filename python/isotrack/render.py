@@ -16,7 +16,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 
 from .progress import progress_bar  # noqa: E402
 from .simulate import open_run  # noqa: E402
-from .surface import ground_truth_isolines, read_frame  # noqa: E402
+from .tracker import DX_FACTOR, ground_truth_isolines, read_frame  # noqa: E402
 
 
 def _atomic_save(fig, path: Path, **kw) -> None:
@@ -80,7 +80,7 @@ def frame_figure(frame, scene: str, obstacles, color_by="phi", lines_black=None,
     return fig, ax
 
 
-def render_run(run, out, frames=None, animate=False, dx_factor=0.25, progress=True,
+def render_run(run, out, frames=None, animate=False, dx_factor=DX_FACTOR, progress=True,
                color_by="phi", max_gif_frames=120) -> list[Path]:
     """Write a PNG per requested frame (and optionally an animated GIF) into `out`."""
     out = Path(out)
@@ -112,7 +112,7 @@ def render_run(run, out, frames=None, animate=False, dx_factor=0.25, progress=Tr
     return written
 
 
-def animate_run(f, path: Path, obstacles, dx_factor=0.5, max_frames=120, progress=True,
+def animate_run(f, path: Path, obstacles, dx_factor=DX_FACTOR, max_frames=120, progress=True,
                 overlay=None) -> Path:
     """An animated GIF of a run (at most `max_frames` frames, evenly spaced).
 

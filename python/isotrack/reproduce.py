@@ -18,15 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import (
-    isolines,
-    load_model,
-    reconstruct_grid,
-    zhu_bridson_grid,
-    zhu_bridson_particles,
-)
+from . import load_model
 from .scenes import TEST_SCENES
-from .surface import domain_grid
+from .tracker import Tracker
 
 
 @dataclass
@@ -331,26 +325,25 @@ def timings(models_dir: Path, sizes) -> dict:
     rows = []
     for n in sizes:
         sim = developed(n)  # the dam break after 0.5 s, as in `isotrack bench`
-        p = sim.params
-        dx = 0.5 * p["d"]
-        origin, shape = domain_grid(p["domain"], dx)
-        X = sim.features(model.features)
-        phi_hat = model.predict(X).astype(np.float64)
-        field = zhu_bridson_grid(sim.positions, p["radius"], p["R"], origin, dx, shape)
+        tr = Tracker(sim.params, model)
+        # The tracker's own stage times, median over three frames of the same state.
+        times = [tr.frame(sim).times for _ in range(3)]
+
+        def ms(*keys, times=times):
+            return 1e3 * float(np.median([sum(t[k] for k in keys) for t in times]))
+
         rows.append({
             "particles": len(sim),
-            "grid_nodes": shape[0] * shape[1],
+            "grid_nodes": tr.shape[0] * tr.shape[1],
             "sim_frame_ms": 1e3 * _median_time(lambda: sim.step_frame(), 2),
-            "zb_particles_ms": 1e3 * _median_time(
-                lambda: zhu_bridson_particles(sim.positions, p["radius"], p["R"])),
-            "inference_ms": 1e3 * _median_time(lambda: model.predict(X)),
-            "zb_grid_ms": 1e3 * _median_time(
-                lambda: zhu_bridson_grid(sim.positions, p["radius"], p["R"], origin, dx, shape)),
-            "reconstruct_ms": 1e3 * _median_time(
-                lambda: reconstruct_grid(sim.positions, phi_hat, p["radius"], p["R"], origin, dx,
-                                         shape, offset=model.offset_c)),
-            "contour_ms": 1e3 * _median_time(lambda: isolines(field, origin, dx)),
+            "index_ms": ms("index"),
+            "zb_particles_ms": ms("phi"),
+            "inference_ms": ms("features", "inference"),
+            "zb_grid_ms": ms("truth_grid"),
+            "reconstruct_ms": ms("reconstruct"),
+            "contour_ms": ms("truth_contour"),
         })
+    X = sim.features(model.features)
     loads = {}
     for arch in ("proposed", "lstm"):
         path = models_dir / f"{arch}.safetensors"
@@ -628,6 +621,7 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
            "Claim: inferring φ̂ removes the per-particle level-set pass and scales better.", "",
            _table(t["per_frame"], [("particles", "particles"), ("grid_nodes", "grid nodes"),
                                    ("sim_frame_ms", "simulation"),
+                                   ("index_ms", "neighbour index (shared)"),
                                    ("zb_particles_ms", "ZB φ at particles"),
                                    ("inference_ms", "model inference"),
                                    ("zb_grid_ms", "ZB on grid"),
@@ -691,7 +685,7 @@ def _discussion(by, prop, summaries, t, rows=(), dists=None) -> str:
         lines.append(f"- At {r['particles']} particles, ZB at particles costs {r['zb_particles_ms']:.2f} ms "
                      f"and model inference {r['inference_ms']:.2f} ms; the learned reconstruction "
                      f"({r['reconstruct_ms']:.2f} ms) costs about what ZB on the grid does "
-                     f"({r['zb_grid_ms']:.2f} ms) — as DESIGN §6 predicts, the saving is the "
+                     f"({r['zb_grid_ms']:.2f} ms) — as docs/design.md §6 predicts, the saving is the "
                      "per-particle pass, not the grid pass.")
     return "\n".join(lines)
 

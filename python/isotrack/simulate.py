@@ -1,4 +1,4 @@
-"""`isotrack simulate`: run a scene and write every frame to HDF5 (DESIGN §5).
+"""`isotrack simulate`: run a scene and write every frame to HDF5 (design.md §5).
 
 The file is written in place, frame by frame: after each frame its datasets are filled, the
 `frames_completed` attribute is advanced and the file is flushed. Ctrl-C or SIGTERM stops

@@ -19,7 +19,7 @@ with ``patience`` epochs, best weights restored. ``linear`` is solved in closed 
 Loss units. ``train_loss`` / ``val_loss`` are the MSE of the *standardised* target
 (dimensionless, what the optimiser sees); ``*_mse_m2`` are the same errors in metres
 squared (``= loss * target_std**2``); ``sqrt`` of the latter is the RMSE in metres of
-DESIGN §2. Which of the two the paper's Table 2 reports is not stated (nor are its units of
+design.md §2. Which of the two the paper's Table 2 reports is not stated (nor are its units of
 length or whether it standardised); its values (1e-5 .. 7e-4) cannot be compared with
 ours directly, only the ordering between the ablation runs can.
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from .progress import progress_bar
 from .simulate import open_run
-from .surface import ground_truth_isolines, read_frame
+from .tracker import DX_FACTOR, ground_truth_isolines, read_frame
 
 POINT_ARRAYS = ("velocities", "density", "pressure", "neighbors", "phi", "active")
 
@@ -52,7 +52,7 @@ def isolines_mesh(lines) -> meshio.Mesh:
     return meshio.Mesh(_xyz(np.vstack(pts)), [("line", np.vstack(segs).astype(np.int64))])
 
 
-def export_vtk(run, out, dx_factor: float = 0.5, progress: bool = True) -> Path:
+def export_vtk(run, out, dx_factor: float = DX_FACTOR, progress: bool = True) -> Path:
     """Write the VTK series of a run into directory `out`; returns the .pvd path."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -5,8 +5,9 @@
  *  - Every function returns an IsotrackStatus (ISOTRACK_OK = 0) unless it is a plain
  *    accessor. On failure, isotrack_last_error_message() describes the error.
  *  - All arrays are owned by the caller; isotrack never keeps a pointer after a call
- *    returns and never frees caller memory. Only IsotrackModel objects are allocated by
- *    the library; release them with isotrack_model_free().
+ *    returns and never frees caller memory. Only IsotrackModel and IsotrackTracker objects
+ *    are allocated by the library; release them with isotrack_model_free() and
+ *    isotrack_tracker_free().
  *  - A pointer argument may be NULL only when the element count that goes with it is 0.
  *  - Lengths are in metres (SI). Positions are interleaved x, y doubles (n rows of 2).
  *    Grids are row-major (ny, nx); node (j, i) lies at (origin_x + i*dx, origin_y + j*dx).
@@ -19,6 +20,7 @@
  *    of threads calling isotrack_model_predict() concurrently. Freeing it while another
  *    thread uses it is undefined behaviour.
  *  - The level-set and isoline functions are reentrant (no global state).
+ *  - An IsotrackTracker keeps its last frame's isolines: use one per thread (or lock it).
  *  - Error messages are per thread (thread-local storage).
  *  - Work inside a call is spread over a process-wide worker pool (Rust rayon); set
  *    RAYON_NUM_THREADS before the first call to limit it (e.g. to 1 inside a game
@@ -36,6 +38,26 @@
  * ISOTRACK_ERR_INVALID_ARGUMENT. Equal to the engine's memory guard.
  */
 #define ISOTRACK_MAX_GRID_NODES 100000000
+
+/**
+ * Stage bit of [`isotrack_tracker_frame`]: φ_i at every particle (into `out_phi`).
+ */
+#define ISOTRACK_STAGE_PHI 1
+
+/**
+ * Stage bit: the ground-truth (Zhu–Bridson) grid and its isolines.
+ */
+#define ISOTRACK_STAGE_TRUTH 2
+
+/**
+ * Stage bit: φ̂ from the tracker's model (into `out_phi_hat`), M and the learned isolines.
+ */
+#define ISOTRACK_STAGE_LEARNED 4
+
+/**
+ * Number of stage times [`isotrack_tracker_times`] writes.
+ */
+#define ISOTRACK_TRACKER_TIMES 8
 
 /**
  * Status code returned by the isotrack functions.
@@ -76,6 +98,12 @@ typedef enum {
  * A loaded model (opaque). Immutable after loading; share it freely between threads.
  */
 typedef struct IsotrackModel IsotrackModel;
+
+/**
+ * The per-frame pipeline (opaque): settings, an optional model (copied in) and the last
+ * frame's isolines. Not shareable between threads while a call runs; use one per thread.
+ */
+typedef struct IsotrackTracker IsotrackTracker;
 
 #ifdef __cplusplus
 extern "C" {
@@ -251,6 +279,87 @@ IsotrackStatus isotrack_isolines(const double *field,
                                  size_t out_capacity_lines,
                                  size_t *n_points,
                                  size_t *n_lines);
+
+/**
+ * A tracker for frames drawn on the grid (origin, dx, ny × nx): particle radius `radius`
+ * and Zhu–Bridson radius `R` (metres), the centroid reconstruction M, and `model` (copied;
+ * NULL for a tracker without learned stages). Free it with isotrack_tracker_free().
+ * Errors: ISOTRACK_ERR_NULL_POINTER (out), ISOTRACK_ERR_INVALID_ARGUMENT (radius < 0,
+ * R <= 0, non-finite values, zero or oversized grid).
+ *
+ * # Safety
+ * `model` is NULL or a live model; `out` must be writable.
+ */
+IsotrackStatus isotrack_tracker_new(double radius,
+                                    double R,
+                                    double origin_x,
+                                    double origin_y,
+                                    double dx,
+                                    size_t ny,
+                                    size_t nx,
+                                    const IsotrackModel *model,
+                                    IsotrackTracker **out);
+
+/**
+ * Release a tracker (NULL is a no-op).
+ *
+ * # Safety
+ * `tracker` is NULL or was returned by isotrack_tracker_new() and not freed yet.
+ */
+void isotrack_tracker_free(IsotrackTracker *tracker);
+
+/**
+ * Run the `stages` (ISOTRACK_STAGE_* bits) on one frame of n particles in id order:
+ * positions_xy (2n interleaved float x, y, metres), pressure, density (n floats) and
+ * neighbour counts (n int32) — what the simulation holds. The neighbour index is built once
+ * and shared by every stage. Writes φ_i to `out_phi` (n doubles) with ISOTRACK_STAGE_PHI and
+ * φ̂ (without the offset) to `out_phi_hat` (n doubles) with ISOTRACK_STAGE_LEARNED; either
+ * may be NULL to skip it. The isolines stay in the tracker for isotrack_tracker_isolines().
+ * Results equal isotrack_zhu_bridson_grid / isotrack_model_predict /
+ * isotrack_reconstruct_grid / isotrack_isolines called one by one.
+ * Errors: ISOTRACK_ERR_NULL_POINTER, ISOTRACK_ERR_INVALID_ARGUMENT (non-finite positions
+ * or features, unknown stage bits, ISOTRACK_STAGE_LEARNED without a model).
+ *
+ * # Safety
+ * Each input must hold the stated number of elements; outputs are NULL or writable.
+ */
+IsotrackStatus isotrack_tracker_frame(IsotrackTracker *tracker,
+                                      const float *positions_xy,
+                                      const float *pressure,
+                                      const float *density,
+                                      const int32_t *neighbors,
+                                      size_t n,
+                                      uint32_t stages,
+                                      double *out_phi,
+                                      double *out_phi_hat);
+
+/**
+ * The isolines of the last isotrack_tracker_frame() call: `which` is ISOTRACK_STAGE_TRUTH
+ * (black) or ISOTRACK_STAGE_LEARNED (red). Output protocol and errors as for
+ * isotrack_isolines() (size query with NULL buffers, ISOTRACK_ERR_BUFFER_TOO_SMALL);
+ * ISOTRACK_ERR_INVALID_ARGUMENT when that stage did not run in the last frame.
+ *
+ * # Safety
+ * As for isotrack_isolines().
+ */
+IsotrackStatus isotrack_tracker_isolines(const IsotrackTracker *tracker,
+                                         uint32_t which,
+                                         double *out_xy,
+                                         size_t out_capacity_points,
+                                         uint32_t *out_offsets,
+                                         size_t out_capacity_lines,
+                                         size_t *n_points,
+                                         size_t *n_lines);
+
+/**
+ * Seconds each stage of the last frame took, ISOTRACK_TRACKER_TIMES doubles: neighbour
+ * index, φ_i, ground-truth grid, ground-truth isolines, features, inference,
+ * reconstruction M, learned isolines (0 for stages not run).
+ *
+ * # Safety
+ * `out_seconds` must hold ISOTRACK_TRACKER_TIMES doubles.
+ */
+IsotrackStatus isotrack_tracker_times(const IsotrackTracker *tracker, double *out_seconds);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -7,6 +7,7 @@
 //! thread-local message readable through `isotrack_last_error_message`.
 
 use isotrack_core::levelset::{self, GridSpec, Method, Radius};
+use isotrack_core::tracker::{FrameParticles, Stages, TrackedFrame, Tracker, TrackerSettings, Values};
 use isotrack_core::{contour, Error, Model};
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr, CString};
@@ -507,41 +508,288 @@ pub unsafe extern "C" fn isotrack_isolines(
             return Err(null("field"));
         }
         let f = slice(field, ny * nx, "field")?;
-        if out_capacity_points.checked_mul(2).is_none() {
-            return Err(invalid("out_capacity_points * 2 overflows"));
-        }
-        check_ptr(out_xy as *const [f64; 2], out_capacity_points, "out_xy")?;
-        check_ptr(out_offsets as *const u32, out_capacity_lines, "out_offsets")?;
         let lines = contour::isolines(f, g, level).map_err(core_err)?;
-        let total: usize = lines.iter().map(Vec::len).sum();
-        *n_points = total;
-        *n_lines = lines.len();
-        if total > u32::MAX as usize {
-            return Err(invalid(format!("{total} isoline points do not fit 32-bit offsets")));
+        write_lines(
+            &lines,
+            out_xy,
+            out_capacity_points,
+            out_offsets,
+            out_capacity_lines,
+            n_points,
+            n_lines,
+            f,
+        )
+    })
+}
+
+/// The isoline output protocol of [`isotrack_isolines`]: sizes always reported, nothing
+/// written to buffers that are too small, outputs disjoint from `input`.
+///
+/// # Safety
+/// As for [`isotrack_isolines`]; `n_points` and `n_lines` are non-NULL (checked by callers).
+#[allow(clippy::too_many_arguments)]
+unsafe fn write_lines(
+    lines: &[contour::Polyline],
+    out_xy: *mut f64,
+    out_capacity_points: usize,
+    out_offsets: *mut u32,
+    out_capacity_lines: usize,
+    n_points: *mut usize,
+    n_lines: *mut usize,
+    input: &[f64],
+) -> Res {
+    if out_capacity_points.checked_mul(2).is_none() {
+        return Err(invalid("out_capacity_points * 2 overflows"));
+    }
+    check_ptr(out_xy as *const [f64; 2], out_capacity_points, "out_xy")?;
+    check_ptr(out_offsets as *const u32, out_capacity_lines, "out_offsets")?;
+    let total: usize = lines.iter().map(Vec::len).sum();
+    *n_points = total;
+    *n_lines = lines.len();
+    if total > u32::MAX as usize {
+        return Err(invalid(format!("{total} isoline points do not fit 32-bit offsets")));
+    }
+    if out_xy.is_null() && out_offsets.is_null() {
+        return Ok(()); // size query
+    }
+    if out_capacity_points < total || out_capacity_lines < lines.len() {
+        return Err(Fail(
+            S::IsotrackErrBufferTooSmall,
+            format!(
+                "isoline buffers too small: need {total} points and {} lines, have room for {out_capacity_points} and {out_capacity_lines}",
+                lines.len()
+            ),
+        ));
+    }
+    let xy = slice_mut(out_xy as *mut [f64; 2], total, "out_xy")?;
+    let offs = slice_mut(out_offsets, lines.len(), "out_offsets")?;
+    check_disjoint(xy, "out_xy", input, "the input")?;
+    check_disjoint(offs, "out_offsets", input, "the input")?;
+    check_disjoint(offs, "out_offsets", xy, "out_xy")?;
+    let mut at = 0usize;
+    for (line, off) in lines.iter().zip(offs.iter_mut()) {
+        *off = at as u32;
+        xy[at..at + line.len()].copy_from_slice(line);
+        at += line.len();
+    }
+    Ok(())
+}
+
+/// Stage bit of [`isotrack_tracker_frame`]: φ_i at every particle (into `out_phi`).
+pub const ISOTRACK_STAGE_PHI: u32 = 1;
+/// Stage bit: the ground-truth (Zhu–Bridson) grid and its isolines.
+pub const ISOTRACK_STAGE_TRUTH: u32 = 2;
+/// Stage bit: φ̂ from the tracker's model (into `out_phi_hat`), M and the learned isolines.
+pub const ISOTRACK_STAGE_LEARNED: u32 = 4;
+/// Number of stage times [`isotrack_tracker_times`] writes.
+pub const ISOTRACK_TRACKER_TIMES: usize = 8;
+
+/// The per-frame pipeline (opaque): settings, an optional model (copied in) and the last
+/// frame's isolines. Not shareable between threads while a call runs; use one per thread.
+pub struct IsotrackTracker {
+    tracker: Tracker,
+    last: TrackedFrame,
+}
+
+/// A tracker for frames drawn on the grid (origin, dx, ny × nx): particle radius `radius`
+/// and Zhu–Bridson radius `R` (metres), the centroid reconstruction M, and `model` (copied;
+/// NULL for a tracker without learned stages). Free it with isotrack_tracker_free().
+/// Errors: ISOTRACK_ERR_NULL_POINTER (out), ISOTRACK_ERR_INVALID_ARGUMENT (radius < 0,
+/// R <= 0, non-finite values, zero or oversized grid).
+///
+/// # Safety
+/// `model` is NULL or a live model; `out` must be writable.
+#[no_mangle]
+#[allow(non_snake_case, clippy::too_many_arguments)]
+pub unsafe extern "C" fn isotrack_tracker_new(
+    radius: f64,
+    R: f64,
+    origin_x: f64,
+    origin_y: f64,
+    dx: f64,
+    ny: usize,
+    nx: usize,
+    model: *const IsotrackModel,
+    out: *mut *mut IsotrackTracker,
+) -> IsotrackStatus {
+    guard(|| {
+        if out.is_null() {
+            return Err(null("out"));
         }
-        if out_xy.is_null() && out_offsets.is_null() {
-            return Ok(()); // size query
+        *out = std::ptr::null_mut();
+        let g = grid(origin_x, origin_y, dx, ny, nx)?;
+        let m = model.as_ref().map(|m| m.model.clone());
+        let settings = TrackerSettings {
+            radius,
+            r_big: R,
+            grid: g,
+            method: Method::Centroid,
+        };
+        let tracker = Tracker::new(settings, m).map_err(core_err)?;
+        *out = Box::into_raw(Box::new(IsotrackTracker {
+            tracker,
+            last: TrackedFrame::default(),
+        }));
+        Ok(())
+    })
+}
+
+/// Release a tracker (NULL is a no-op).
+///
+/// # Safety
+/// `tracker` is NULL or was returned by isotrack_tracker_new() and not freed yet.
+#[no_mangle]
+pub unsafe extern "C" fn isotrack_tracker_free(tracker: *mut IsotrackTracker) {
+    if !tracker.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(tracker))));
+    }
+}
+
+/// Run the `stages` (ISOTRACK_STAGE_* bits) on one frame of n particles in id order:
+/// positions_xy (2n interleaved float x, y, metres), pressure, density (n floats) and
+/// neighbour counts (n int32) — what the simulation holds. The neighbour index is built once
+/// and shared by every stage. Writes φ_i to `out_phi` (n doubles) with ISOTRACK_STAGE_PHI and
+/// φ̂ (without the offset) to `out_phi_hat` (n doubles) with ISOTRACK_STAGE_LEARNED; either
+/// may be NULL to skip it. The isolines stay in the tracker for isotrack_tracker_isolines().
+/// Results equal isotrack_zhu_bridson_grid / isotrack_model_predict /
+/// isotrack_reconstruct_grid / isotrack_isolines called one by one.
+/// Errors: ISOTRACK_ERR_NULL_POINTER, ISOTRACK_ERR_INVALID_ARGUMENT (non-finite positions
+/// or features, unknown stage bits, ISOTRACK_STAGE_LEARNED without a model).
+///
+/// # Safety
+/// Each input must hold the stated number of elements; outputs are NULL or writable.
+#[no_mangle]
+#[allow(clippy::too_many_arguments)]
+pub unsafe extern "C" fn isotrack_tracker_frame(
+    tracker: *mut IsotrackTracker,
+    positions_xy: *const f32,
+    pressure: *const f32,
+    density: *const f32,
+    neighbors: *const i32,
+    n: usize,
+    stages: u32,
+    out_phi: *mut f64,
+    out_phi_hat: *mut f64,
+) -> IsotrackStatus {
+    guard(|| {
+        let t = tracker.as_mut().ok_or_else(|| null("tracker"))?;
+        let all = ISOTRACK_STAGE_PHI | ISOTRACK_STAGE_TRUTH | ISOTRACK_STAGE_LEARNED;
+        if stages & !all != 0 {
+            return Err(invalid(format!("unknown stage bits {:#x}", stages & !all)));
         }
-        if out_capacity_points < total || out_capacity_lines < lines.len() {
-            return Err(Fail(
-                S::IsotrackErrBufferTooSmall,
-                format!(
-                    "isoline buffers too small: need {total} points and {} lines, have room for {out_capacity_points} and {out_capacity_lines}",
-                    lines.len()
-                ),
-            ));
+        if n.checked_mul(2).is_none() {
+            return Err(invalid(format!("positions_xy: n = {n} particles overflows n * 2")));
         }
-        let xy = slice_mut(out_xy as *mut [f64; 2], total, "out_xy")?;
-        let offs = slice_mut(out_offsets, lines.len(), "out_offsets")?;
-        check_disjoint(xy, "out_xy", f, "field")?;
-        check_disjoint(offs, "out_offsets", f, "field")?;
-        check_disjoint(offs, "out_offsets", xy, "out_xy")?;
-        let mut at = 0usize;
-        for (line, off) in lines.iter().zip(offs.iter_mut()) {
-            *off = at as u32;
-            xy[at..at + line.len()].copy_from_slice(line);
-            at += line.len();
+        check_ptr(positions_xy, n.wrapping_mul(2), "positions_xy")?;
+        let fp = FrameParticles {
+            positions: slice(positions_xy as *const [f32; 2], n, "positions_xy")?,
+            pressure: slice(pressure, n, "pressure")?,
+            density: slice(density, n, "density")?,
+            neighbours: slice(neighbors, n, "neighbors")?,
+        };
+        let st = Stages {
+            phi: stages & ISOTRACK_STAGE_PHI != 0,
+            truth: stages & ISOTRACK_STAGE_TRUTH != 0,
+            learned: stages & ISOTRACK_STAGE_LEARNED != 0,
+            fields: false,
+        };
+        t.last = TrackedFrame::default();
+        let out = t.tracker.frame(&fp, st, Values::Model).map_err(core_err)?;
+        for (src, dst, name) in [
+            (&out.phi, out_phi, "out_phi"),
+            (&out.phi_hat, out_phi_hat, "out_phi_hat"),
+        ] {
+            if let (Some(v), false) = (src, dst.is_null()) {
+                let o = slice_mut(dst, n, name)?;
+                check_disjoint(o, name, fp.positions, "positions_xy")?;
+                o.copy_from_slice(v);
+            }
         }
+        t.last = out;
+        Ok(())
+    })
+}
+
+/// The isolines of the last isotrack_tracker_frame() call: `which` is ISOTRACK_STAGE_TRUTH
+/// (black) or ISOTRACK_STAGE_LEARNED (red). Output protocol and errors as for
+/// isotrack_isolines() (size query with NULL buffers, ISOTRACK_ERR_BUFFER_TOO_SMALL);
+/// ISOTRACK_ERR_INVALID_ARGUMENT when that stage did not run in the last frame.
+///
+/// # Safety
+/// As for isotrack_isolines().
+#[no_mangle]
+#[allow(clippy::too_many_arguments)]
+pub unsafe extern "C" fn isotrack_tracker_isolines(
+    tracker: *const IsotrackTracker,
+    which: u32,
+    out_xy: *mut f64,
+    out_capacity_points: usize,
+    out_offsets: *mut u32,
+    out_capacity_lines: usize,
+    n_points: *mut usize,
+    n_lines: *mut usize,
+) -> IsotrackStatus {
+    guard(|| {
+        if n_points.is_null() {
+            return Err(null("n_points"));
+        }
+        if n_lines.is_null() {
+            return Err(null("n_lines"));
+        }
+        *n_points = 0;
+        *n_lines = 0;
+        let t = tracker.as_ref().ok_or_else(|| null("tracker"))?;
+        let lines = match which {
+            ISOTRACK_STAGE_TRUTH => t.last.truth.as_ref(),
+            ISOTRACK_STAGE_LEARNED => t.last.learned.as_ref(),
+            other => {
+                return Err(invalid(format!(
+                    "which must be ISOTRACK_STAGE_TRUTH or ISOTRACK_STAGE_LEARNED, got {other}"
+                )))
+            }
+        }
+        .ok_or_else(|| invalid("that stage did not run in the last isotrack_tracker_frame() call"))?;
+        write_lines(
+            lines,
+            out_xy,
+            out_capacity_points,
+            out_offsets,
+            out_capacity_lines,
+            n_points,
+            n_lines,
+            &[],
+        )
+    })
+}
+
+/// Seconds each stage of the last frame took, ISOTRACK_TRACKER_TIMES doubles: neighbour
+/// index, φ_i, ground-truth grid, ground-truth isolines, features, inference,
+/// reconstruction M, learned isolines (0 for stages not run).
+///
+/// # Safety
+/// `out_seconds` must hold ISOTRACK_TRACKER_TIMES doubles.
+#[no_mangle]
+pub unsafe extern "C" fn isotrack_tracker_times(
+    tracker: *const IsotrackTracker,
+    out_seconds: *mut f64,
+) -> IsotrackStatus {
+    guard(|| {
+        let t = tracker.as_ref().ok_or_else(|| null("tracker"))?;
+        if out_seconds.is_null() {
+            return Err(null("out_seconds"));
+        }
+        let o = slice_mut(out_seconds, ISOTRACK_TRACKER_TIMES, "out_seconds")?;
+        let s = t.last.times;
+        o.copy_from_slice(&[
+            s.index,
+            s.phi,
+            s.truth_grid,
+            s.truth_contour,
+            s.features,
+            s.inference,
+            s.reconstruct,
+            s.learned_contour,
+        ]);
         Ok(())
     })
 }

@@ -1,5 +1,5 @@
 //! The Zhu & Bridson (2005) level set of a particle set, and the reconstruction `M` of a
-//! level set from per-particle values (DESIGN §2, §6). All lengths in metres.
+//! level set from per-particle values (design.md §2, §6). All lengths in metres.
 //!
 //! For a point `x` and the particles within `R` of it, with `k(s) = max(0, (1 − s²)³)`,
 //! `s = |x − x_i|/R` and normalised weights `w_i = k_i / Σ k_j`:
@@ -73,7 +73,7 @@ impl GridSpec {
 /// How per-particle values become a grid field.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Method {
-    /// `φ(x) = |x − x̄(x)| + Σ w_i(x)(φ̂_i + c)` (DESIGN §6 default).
+    /// `φ(x) = |x − x̄(x)| + Σ w_i(x)(φ̂_i + c)` (design.md §6 default).
     Centroid,
     /// `φ(x) = −τ log Σ exp(−(|x − x_i| + φ̂_i + c)/τ)` over particles within `R`.
     SoftMin { tau: f64 },
@@ -390,12 +390,27 @@ pub fn zhu_bridson_particles(positions: &[[f64; 2]], radius: Radius, r_big: f64)
     check_positions(positions)?;
     check_radius_r(&radius, positions.len(), r_big)?;
     let index = PointIndex::new(positions, r_big);
-    let value: Vec<f64> = index.order.iter().map(|&i| -radius.get(i as usize)).collect();
+    Ok(particles_indexed(
+        &index,
+        positions,
+        &neg_radius_sorted(&index, radius),
+        r_big,
+    ))
+}
+
+/// `−r_i` in the index's slot order: the values that make the centroid form Zhu–Bridson.
+pub(crate) fn neg_radius_sorted(index: &PointIndex, radius: Radius) -> Vec<f64> {
+    index.order.iter().map(|&i| -radius.get(i as usize)).collect()
+}
+
+/// The centroid-form field at every indexed particle's own position (`positions` in input
+/// order), from values in the index's slot order. Inputs already checked.
+pub(crate) fn particles_indexed(index: &PointIndex, positions: &[[f64; 2]], value: &[f64], r_big: f64) -> Vec<f64> {
     let inv_r2 = 1.0 / (r_big * r_big);
-    Ok(positions
+    positions
         .par_iter()
-        .map(|&q| centroid_at(&index, &value, q, r_big, inv_r2))
-        .collect())
+        .map(|&q| centroid_at(index, value, q, r_big, inv_r2))
+        .collect()
 }
 
 /// Zhu–Bridson φ on a node grid, row-major `(ny, nx)`.
@@ -417,15 +432,42 @@ pub fn reconstruct_grid(
 ) -> Result<Vec<f64>> {
     check_positions(positions)?;
     grid.validate()?;
+    check_reconstruction(phi, positions.len(), r_big, offset, method)?;
+    let index = PointIndex::new(positions, r_big);
+    let value: Vec<f64> = index.order.iter().map(|&i| phi[i as usize] + offset).collect();
+    Ok(grid_indexed(&index, &value, r_big, grid, method))
+}
+
+/// The field of `method` on `grid` from indexed particles carrying `value` (slot order,
+/// offset included). Inputs already checked.
+pub(crate) fn grid_indexed(index: &PointIndex, value: &[f64], r_big: f64, grid: GridSpec, method: Method) -> Vec<f64> {
+    let mut out = vec![0.0; grid.nx * grid.ny];
+    match method {
+        Method::Centroid => {
+            out.par_chunks_mut(grid.nx)
+                .enumerate()
+                .for_each_init(RowScratch::default, |scratch, (j, row)| {
+                    centroid_row_span(index, value, &grid, j, 0, grid.nx, r_big, scratch, row)
+                });
+        }
+        Method::SoftMin { tau } => {
+            out.par_chunks_mut(grid.nx).enumerate().for_each(|(j, row)| {
+                for (i, v) in row.iter_mut().enumerate() {
+                    *v = softmin_at(index, value, grid.node(j, i), r_big, tau);
+                }
+            });
+        }
+    }
+    out
+}
+
+/// The checks of [`reconstruct_grid`] on everything but the positions.
+pub(crate) fn check_reconstruction(phi: &[f64], n: usize, r_big: f64, offset: f64, method: Method) -> Result<()> {
     if !(r_big.is_finite() && r_big > 0.0) {
         return Err(invalid(format!("R must be a positive finite length, got {r_big}")));
     }
-    if phi.len() != positions.len() {
-        return Err(invalid(format!(
-            "phi has {} values for {} particles",
-            phi.len(),
-            positions.len()
-        )));
+    if phi.len() != n {
+        return Err(invalid(format!("phi has {} values for {} particles", phi.len(), n)));
     }
     if let Some(i) = phi.iter().position(|v| !v.is_finite()) {
         return Err(invalid(format!("phi must be finite; particle {i} is {}", phi[i])));
@@ -438,26 +480,7 @@ pub fn reconstruct_grid(
             return Err(invalid(format!("tau must be positive, got {tau}")));
         }
     }
-    let index = PointIndex::new(positions, r_big);
-    let value: Vec<f64> = index.order.iter().map(|&i| phi[i as usize] + offset).collect();
-    let mut out = vec![0.0; grid.nx * grid.ny];
-    match method {
-        Method::Centroid => {
-            out.par_chunks_mut(grid.nx)
-                .enumerate()
-                .for_each_init(RowScratch::default, |scratch, (j, row)| {
-                    centroid_row_span(&index, &value, &grid, j, 0, grid.nx, r_big, scratch, row)
-                });
-        }
-        Method::SoftMin { tau } => {
-            out.par_chunks_mut(grid.nx).enumerate().for_each(|(j, row)| {
-                for (i, v) in row.iter_mut().enumerate() {
-                    *v = softmin_at(&index, &value, grid.node(j, i), r_big, tau);
-                }
-            });
-        }
-    }
-    Ok(out)
+    Ok(())
 }
 
 #[cfg(test)]

@@ -1,4 +1,4 @@
-//! isotrack-core: the engine of isotrack (DESIGN §4). 2D SPH fluid simulation, the
+//! isotrack-core: the engine of isotrack (design.md §4). 2D SPH fluid simulation, the
 //! Zhu–Bridson level set, marching squares, reconstruction from per-particle values and
 //! native MLP inference. No Python here; the bindings live in `isotrack-py`.
 //!
@@ -16,12 +16,14 @@ pub mod narrowband;
 pub mod neighbors;
 pub mod scene;
 pub mod sph;
+pub mod tracker;
 
 pub use error::{Error, Result};
 pub use levelset::{GridSpec, Method, Radius};
 pub use model::Model;
 pub use scene::Scene;
 pub use sph::Simulation;
+pub use tracker::Tracker;
 
 /// The crate version (the workspace's single version).
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -1,4 +1,4 @@
-//! The model file (DESIGN §5): safetensors with one weight and bias tensor per layer and JSON
+//! The model file (design.md §5): safetensors with one weight and bias tensor per layer and JSON
 //! metadata (format, version, arch, layers, activation, features, standardisation, offset).
 //! Reading it needs no PyTorch.
 

@@ -1,4 +1,4 @@
-//! Narrow-band level set (DESIGN §7): the centroid-form field (Zhu–Bridson when the
+//! Narrow-band level set (design.md §7): the centroid-form field (Zhu–Bridson when the
 //! per-particle values are `−r`, the learned reconstruction `M` when they are `φ̂ + c`) is
 //! evaluated only at the grid nodes within `band` metres of particles that a per-particle
 //! gate marks as near the surface; every other node only gets its sign: `−R` inside the

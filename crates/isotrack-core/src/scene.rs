@@ -1,4 +1,4 @@
-//! Scenes: the TOML description of a simulation (DESIGN §3), parsed strictly (an unknown key
+//! Scenes: the TOML description of a simulation (design.md §3), parsed strictly (an unknown key
 //! is an error naming it) and turned into initial particles. All lengths in metres, times in
 //! seconds, velocities in m/s.
 //!
@@ -161,7 +161,7 @@ pub struct Params {
     pub jitter: f64,
     /// Cap on the speed of a mouse drag, m/s.
     pub drag_speed_cap: f64,
-    /// Level-set particle radius r = 0.5 d and Zhu–Bridson radius R = 2 d (DESIGN §6).
+    /// Level-set particle radius r = 0.5 d and Zhu–Bridson radius R = 2 d (design.md §6).
     pub radius: f64,
     pub r_zb: f64,
 }

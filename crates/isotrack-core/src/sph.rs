@@ -1,4 +1,4 @@
-//! The 2D weakly compressible SPH solver (Müller, Charypar & Gross 2003; DESIGN §2).
+//! The 2D weakly compressible SPH solver (Müller, Charypar & Gross 2003; design.md §2).
 //!
 //! State is f32 (positions m, velocities m/s) so the frames written to disk *are* the state
 //! and a run can resume bit-identically from its last frame. Each step:

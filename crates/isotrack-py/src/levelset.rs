@@ -18,7 +18,7 @@ fn points(a: &PyReadonlyArray2<f64>) -> PyResult<Vec<[f64; 2]>> {
     Ok(v.rows().into_iter().map(|r| [r[0], r[1]]).collect())
 }
 
-fn grid(origin: (f64, f64), dx: f64, shape: (usize, usize)) -> GridSpec {
+pub(crate) fn grid(origin: (f64, f64), dx: f64, shape: (usize, usize)) -> GridSpec {
     GridSpec {
         origin: [origin.0, origin.1],
         dx,
@@ -96,20 +96,23 @@ pub fn reconstruct_grid<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let pts = points_view(&positions)?;
     let phi = phi.as_array().to_vec();
-    let method = match method {
-        "centroid" => Method::Centroid,
-        "softmin" => Method::SoftMin { tau },
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown reconstruction method {other:?}; expected 'centroid' or 'softmin'"
-            )))
-        }
-    };
+    let method = method_of(method, tau)?;
     let g = grid(origin, dx, shape);
     let out = py.detach(|| guard(|| ls::reconstruct_grid(&pts, &phi, r_big, g, offset, method)))?;
     Ok(numpy::ndarray::Array2::from_shape_vec(shape, out)
         .expect("shape checked")
         .into_pyarray(py))
+}
+
+/// A reconstruction by name: "centroid" or "softmin" (with its τ, m).
+pub(crate) fn method_of(name: &str, tau: f64) -> PyResult<Method> {
+    match name {
+        "centroid" => Ok(Method::Centroid),
+        "softmin" => Ok(Method::SoftMin { tau }),
+        other => Err(PyValueError::new_err(format!(
+            "unknown reconstruction method {other:?}; expected 'centroid' or 'softmin'"
+        ))),
+    }
 }
 
 /// Isolines of a (ny, nx) field as a list of (K, 2) arrays.
@@ -131,7 +134,12 @@ pub fn isolines<'py>(
     };
     let g = grid(origin, dx, (ny, nx));
     let lines = py.detach(|| guard(|| isotrack_core::contour::isolines(&data, g, level)))?;
-    Ok(lines
+    Ok(polylines(py, lines))
+}
+
+/// Polylines as a list of (K, 2) float64 arrays.
+pub(crate) fn polylines(py: Python<'_>, lines: Vec<isotrack_core::contour::Polyline>) -> Vec<Bound<'_, PyArray2<f64>>> {
+    lines
         .into_iter()
         .map(|l| {
             let k = l.len();
@@ -140,10 +148,10 @@ pub fn isolines<'py>(
                 .expect("k x 2")
                 .into_pyarray(py)
         })
-        .collect())
+        .collect()
 }
 
-/// Narrow-band field (DESIGN §7): exact within `band` of the particles with `near`, `±R`
+/// Narrow-band field (design.md §7): exact within `band` of the particles with `near`, `±R`
 /// elsewhere. `values` are per-particle (−r for Zhu–Bridson, φ̂ for M), `offset` is added.
 /// Returns `(field, band_nodes, probes, gated)`.
 #[pyfunction]
@@ -191,7 +199,7 @@ fn points_view<'a>(a: &'a PyReadonlyArray2<f64>) -> PyResult<std::borrow::Cow<'a
     }
 }
 
-/// Narrow-band isolines (DESIGN §7) computed tile by tile around the particles with `near`:
+/// Narrow-band isolines (design.md §7) computed tile by tile around the particles with `near`:
 /// returns `(lines, tiles, tiles_total, nodes, gated, indexed)`.
 #[pyfunction]
 #[pyo3(signature = (positions, values, near, r_big, band, origin, dx, shape, offset=0.0, level=0.0))]
@@ -216,16 +224,6 @@ pub fn narrowband_isolines<'py>(
     let nb = py.detach(|| {
         guard(|| isotrack_core::narrowband::narrowband_isolines(&pts, values, near, r_big, band, g, offset, level))
     })?;
-    let lines = nb
-        .lines
-        .into_iter()
-        .map(|l| {
-            let k = l.len();
-            let flat: Vec<f64> = l.into_iter().flatten().collect();
-            numpy::ndarray::Array2::from_shape_vec((k, 2), flat)
-                .expect("k x 2")
-                .into_pyarray(py)
-        })
-        .collect();
+    let lines = polylines(py, nb.lines);
     Ok((lines, nb.tiles, nb.tiles_total, nb.nodes, nb.gated, nb.indexed))
 }

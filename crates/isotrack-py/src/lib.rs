@@ -7,6 +7,7 @@ use pyo3::prelude::*;
 mod levelset;
 mod model;
 mod sph;
+mod tracker;
 
 /// Core errors become `ValueError` (bad input, scenes, model files) or `RuntimeError`.
 pub(crate) fn to_py(e: isotrack_core::Error) -> PyErr {
@@ -44,6 +45,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MODEL_FORMAT_VERSION", isotrack_core::model::MODEL_FORMAT_VERSION)?;
     m.add_class::<sph::Simulation>()?;
     m.add_class::<model::Model>()?;
+    m.add_class::<tracker::Tracker>()?;
     m.add_function(wrap_pyfunction!(levelset::zhu_bridson_particles, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::zhu_bridson_grid, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::reconstruct_grid, m)?)?;

@@ -9,7 +9,7 @@ use pyo3::types::PyDict;
 /// A loaded per-particle model (MLP architectures).
 #[pyclass(module = "isotrack._core", frozen)]
 pub struct Model {
-    inner: isotrack_core::Model,
+    pub(crate) inner: isotrack_core::Model,
 }
 
 #[pymethods]

@@ -105,14 +105,6 @@ class Catalog:
         return [protocol.NO_MODEL, *self.models]
 
 
-def real_time_grid(params: dict) -> tuple[tuple[float, float], float, tuple[int, int]]:
-    """Grid of the real-time views: dx = d/2 over the domain, origin at its minimum corner."""
-    x0, y0, x1, y1 = params["domain"]
-    dx = params["d"] / 2
-    shape = (math.ceil((y1 - y0) / dx) + 1, math.ceil((x1 - x0) / dx) + 1)
-    return (float(x0), float(y0)), float(dx), shape
-
-
 # --- one connection ----------------------------------------------------------------------
 
 
@@ -147,7 +139,6 @@ class Session:
         self._snapshot: dict | None = None
         self._encode_ms = 0.0
         self._step_once = False
-        self._grid = None
         self.done: asyncio.Future = loop.create_future()
         self.thread = threading.Thread(
             target=self._run, name=f"isotrack-viewer-{self.id}", daemon=True
@@ -209,8 +200,8 @@ class Session:
         self.epoch += 1
         self._release_drag = False
         p = self.sim.params
-        origin, dx, shape = real_time_grid(p)
-        self._grid = (origin, dx, shape)
+        self._trackers = {}  # by model name: one Tracker per model, built on first use
+        origin, dx, shape = self._tracker().grid
         self._post({
             "type": "scene", "name": self.scene, "epoch": self.epoch, "n": len(self.sim),
             "domain": list(p["domain"]), "open": bool(p["open"]), "d": p["d"], "h": p["h"],
@@ -219,6 +210,16 @@ class Session:
             "obstacles": [np.round(np.asarray(o, dtype=float), 5).tolist()
                           for o in self.sim.obstacles],
         })
+
+    def _tracker(self):
+        """The tracker of the current scene and model (the one pipeline, design.md §1)."""
+        from isotrack import Tracker
+
+        tr = self._trackers.get(self.model_name)
+        if tr is None:
+            tr = Tracker(self.sim.params, self.catalog.models.get(self.model_name))
+            self._trackers[self.model_name] = tr
+        return tr
 
     def _apply(self, cmd: dict) -> bool:
         """Apply one command; True when the current frame must be drawn again."""
@@ -257,30 +258,15 @@ class Session:
         return True
 
     def _frame(self, sim_ms: float) -> bytes:
-        from isotrack import isolines, reconstruct_grid, zhu_bridson_grid, zhu_bridson_particles
-
         sim = self.sim
-        p = sim.params
-        origin, dx, shape = self._grid
         pos = sim.positions
-        t0 = time.perf_counter()
-        phi = zhu_bridson_particles(pos, p["radius"], p["R"])
-        truth = isolines(zhu_bridson_grid(pos, p["radius"], p["R"], origin, dx, shape), origin, dx)
-        t1 = time.perf_counter()
-        model = self.catalog.models.get(self.model_name)
-        learned: list[np.ndarray] = []
+        out = self._tracker().frame(sim)
+        t = out.times
+        phi, truth, phi_hat = out.phi, out.truth, out.phi_hat
+        learned: list[np.ndarray] = out.learned or []
         rmse = math.nan
-        phi_hat = None
-        t2 = t3 = t4 = t1
         flags = 0
-        if model is not None:
-            phi_hat = model.predict(sim)
-            t2 = time.perf_counter()
-            field = reconstruct_grid(pos, phi_hat, p["radius"], p["R"], origin, dx, shape,
-                                     offset=model.offset_c)
-            t3 = time.perf_counter()
-            learned = isolines(field, origin, dx)
-            t4 = time.perf_counter()
+        if phi_hat is not None:
             rmse = float(np.sqrt(np.mean((phi - phi_hat) ** 2))) if len(phi) else math.nan
             flags |= protocol.FLAG_HAS_MODEL
         if phi_hat is not None and self.color == "phi_hat":
@@ -291,7 +277,9 @@ class Session:
         if self.paused:
             flags |= protocol.FLAG_PAUSED
         active = sim.active
-        ms = (sim_ms, (t2 - t1) * 1e3, (t3 - t2) * 1e3, (t4 - t3) * 1e3, (t1 - t0) * 1e3,
+        ms = (sim_ms, (t["features"] + t["inference"]) * 1e3, t["reconstruct"] * 1e3,
+              t["learned_contour"] * 1e3,
+              (t["index"] + t["phi"] + t["truth_grid"] + t["truth_contour"]) * 1e3,
               self._encode_ms)
         f = Frame(pos, values, active, truth, learned, epoch=self.epoch, frame=sim.frame,
                   seq=self.seq, time=sim.time, flags=flags, ms=ms, rmse=rmse)

@@ -1,0 +1,386 @@
+//! The per-frame pipeline, written once (design.md §1): a frame's particles → the ground truth
+//! (Zhu–Bridson φ_i, its grid field and isolines, black) and the learned surface (features →
+//! φ̂ → reconstruction `M` → isolines, red). A [`Tracker`] is built once from its settings
+//! and an optional model; [`Tracker::frame`] builds the neighbour index of the frame's
+//! positions once and every stage reuses it. The results are bit-identical to the separate
+//! functions of `levelset`, `contour` and `model` (same arithmetic in the same order).
+//! Lengths in metres; times in seconds.
+
+use crate::contour::{isolines, Polyline};
+use crate::error::{invalid, Result};
+use crate::levelset::{self, check_positions, GridSpec, Method, Radius};
+use crate::model::Model;
+use crate::neighbors::PointIndex;
+use std::time::Instant;
+
+/// What a tracker needs to know once: the particle radius `r` and Zhu–Bridson radius `R`
+/// (m), the node grid of every field and the reconstruction of the learned values.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackerSettings {
+    pub radius: f64,
+    pub r_big: f64,
+    pub grid: GridSpec,
+    pub method: Method,
+}
+
+/// One frame's particles in id order: positions (m), pressure (Pa), density (kg/m², 2D) and
+/// neighbour counts — what a simulation holds and a run file stores.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameParticles<'a> {
+    pub positions: &'a [[f32; 2]],
+    pub pressure: &'a [f32],
+    pub density: &'a [f32],
+    pub neighbours: &'a [i32],
+}
+
+/// Where the learned values come from: the tracker's model, or values given by the caller
+/// (an LSTM rollout, a baseline) with their offset c (m).
+#[derive(Clone, Copy, Debug)]
+pub enum Values<'a> {
+    Model,
+    Given { phi_hat: &'a [f64], offset: f64 },
+}
+
+/// Which stages to run and what to keep.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stages {
+    /// φ_i at every particle.
+    pub phi: bool,
+    /// The ground-truth grid field and its isolines.
+    pub truth: bool,
+    /// φ̂, the learned field and its isolines (needs a model or given values).
+    pub learned: bool,
+    /// Return the grid fields too (otherwise only the isolines).
+    pub fields: bool,
+}
+
+/// Wall time of each stage of one frame, s (zero for stages not run).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// Positions to f64 and the neighbour index (shared by every stage below).
+    pub index: f64,
+    pub phi: f64,
+    pub truth_grid: f64,
+    pub truth_contour: f64,
+    pub features: f64,
+    pub inference: f64,
+    pub reconstruct: f64,
+    pub learned_contour: f64,
+}
+
+/// The results of one frame; `None` for stages not run.
+#[derive(Clone, Debug, Default)]
+pub struct TrackedFrame {
+    pub phi: Option<Vec<f64>>,
+    pub truth_field: Option<Vec<f64>>,
+    pub truth: Option<Vec<Polyline>>,
+    /// φ̂ without the offset (the model's f32 output widened, or the given values).
+    pub phi_hat: Option<Vec<f64>>,
+    pub learned_field: Option<Vec<f64>>,
+    pub learned: Option<Vec<Polyline>>,
+    pub times: StageTimes,
+}
+
+/// The per-frame pipeline with its settings and optional model.
+#[derive(Clone, Debug)]
+pub struct Tracker {
+    settings: TrackerSettings,
+    model: Option<Model>,
+}
+
+/// The model's input columns, row-major `(n, k)`, by feature name (design.md §2, `x, y, p,
+/// rho, N`), exactly as `isotrack.frame_features` stacks them.
+pub fn frame_features(p: &FrameParticles, names: &[String]) -> Result<Vec<f32>> {
+    let n = p.positions.len();
+    let k = names.len();
+    let mut out = vec![0.0f32; n * k];
+    for (c, name) in names.iter().enumerate() {
+        let col: Box<dyn Fn(usize) -> f32> = match name.as_str() {
+            "x" => Box::new(|i| p.positions[i][0]),
+            "y" => Box::new(|i| p.positions[i][1]),
+            "p" => Box::new(|i| p.pressure[i]),
+            "rho" => Box::new(|i| p.density[i]),
+            "N" => Box::new(|i| p.neighbours[i] as f32),
+            other => return Err(invalid(format!("unknown feature {other:?}; known: x, y, p, rho, N"))),
+        };
+        for i in 0..n {
+            out[i * k + c] = col(i);
+        }
+    }
+    Ok(out)
+}
+
+impl Tracker {
+    /// A tracker for frames drawn on `settings.grid`, with an optional model.
+    pub fn new(settings: TrackerSettings, model: Option<Model>) -> Result<Self> {
+        levelset::check_radius_r(&Radius::Uniform(settings.radius), 0, settings.r_big)?;
+        settings.grid.validate()?;
+        levelset::check_reconstruction(&[], 0, settings.r_big, 0.0, settings.method)?;
+        Ok(Tracker { settings, model })
+    }
+
+    pub fn settings(&self) -> &TrackerSettings {
+        &self.settings
+    }
+
+    pub fn model(&self) -> Option<&Model> {
+        self.model.as_ref()
+    }
+
+    /// Run `stages` on one frame. The learned stages use `values` (the model by default).
+    pub fn frame(&self, p: &FrameParticles, stages: Stages, values: Values) -> Result<TrackedFrame> {
+        let n = p.positions.len();
+        if p.pressure.len() != n || p.density.len() != n || p.neighbours.len() != n {
+            return Err(invalid(format!(
+                "a frame needs one pressure, density and neighbour count per particle: {} \
+                 positions, {} pressures, {} densities, {} neighbour counts",
+                n,
+                p.pressure.len(),
+                p.density.len(),
+                p.neighbours.len()
+            )));
+        }
+        let s = &self.settings;
+        let mut out = TrackedFrame::default();
+        let t = Instant::now();
+        let pos: Vec<[f64; 2]> = p.positions.iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
+        check_positions(&pos)?;
+        let index = PointIndex::new(&pos, s.r_big);
+        out.times.index = t.elapsed().as_secs_f64();
+        let radius = Radius::Uniform(s.radius);
+        if stages.phi || stages.truth {
+            let neg_r = levelset::neg_radius_sorted(&index, radius);
+            if stages.phi {
+                let t = Instant::now();
+                out.phi = Some(levelset::particles_indexed(&index, &pos, &neg_r, s.r_big));
+                out.times.phi = t.elapsed().as_secs_f64();
+            }
+            if stages.truth {
+                let t = Instant::now();
+                let field = levelset::grid_indexed(&index, &neg_r, s.r_big, s.grid, Method::Centroid);
+                out.times.truth_grid = t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                out.truth = Some(isolines(&field, s.grid, 0.0)?);
+                out.times.truth_contour = t.elapsed().as_secs_f64();
+                out.truth_field = stages.fields.then_some(field);
+            }
+        }
+        if stages.learned {
+            let (phi_hat, offset) = match values {
+                Values::Given { phi_hat, offset } => (phi_hat.to_vec(), offset),
+                Values::Model => {
+                    let m = self.model.as_ref().ok_or_else(|| {
+                        invalid("the learned stages need a model (the tracker has none) or given values")
+                    })?;
+                    let t = Instant::now();
+                    let x = frame_features(p, &m.features)?;
+                    out.times.features = t.elapsed().as_secs_f64();
+                    let t = Instant::now();
+                    let mut y = vec![0.0f32; n];
+                    m.predict_into(&x, &mut y)?;
+                    out.times.inference = t.elapsed().as_secs_f64();
+                    (y.iter().map(|&v| v as f64).collect(), m.offset_c)
+                }
+            };
+            levelset::check_reconstruction(&phi_hat, n, s.r_big, offset, s.method)?;
+            let t = Instant::now();
+            let value: Vec<f64> = index.order.iter().map(|&i| phi_hat[i as usize] + offset).collect();
+            let field = levelset::grid_indexed(&index, &value, s.r_big, s.grid, s.method);
+            out.times.reconstruct = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            out.learned = Some(isolines(&field, s.grid, 0.0)?);
+            out.times.learned_contour = t.elapsed().as_secs_f64();
+            out.learned_field = stages.fields.then_some(field);
+            out.phi_hat = Some(phi_hat);
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::levelset::{reconstruct_grid, zhu_bridson_grid, zhu_bridson_particles};
+
+    fn drop_and_pool() -> (Vec<[f32; 2]>, Vec<f32>, Vec<f32>, Vec<i32>) {
+        let d = 0.02f32;
+        let mut x = Vec::new();
+        for j in 0..8 {
+            for i in 0..30 {
+                x.push([0.01 + i as f32 * d + 0.003 * ((i * j) % 3) as f32, 0.01 + j as f32 * d]);
+            }
+        }
+        for j in 0..4 {
+            for i in 0..4 {
+                x.push([0.3 + i as f32 * d, 0.4 + j as f32 * d]);
+            }
+        }
+        let n = x.len();
+        let p = (0..n).map(|i| (i % 7) as f32 * 10.0).collect();
+        let rho = (0..n).map(|i| 990.0 + (i % 5) as f32).collect();
+        let nb = (0..n).map(|i| (i % 19) as i32).collect();
+        (x, p, rho, nb)
+    }
+
+    fn settings() -> TrackerSettings {
+        TrackerSettings {
+            radius: 0.01,
+            r_big: 0.04,
+            grid: GridSpec {
+                origin: [0.0, 0.0],
+                dx: 0.01,
+                ny: 61,
+                nx: 81,
+            },
+            method: Method::Centroid,
+        }
+    }
+
+    #[test]
+    fn truth_stages_equal_the_separate_functions_bit_for_bit() {
+        let (x, p, rho, nb) = drop_and_pool();
+        let fp = FrameParticles {
+            positions: &x,
+            pressure: &p,
+            density: &rho,
+            neighbours: &nb,
+        };
+        let s = settings();
+        let tr = Tracker::new(s, None).unwrap();
+        let all = Stages {
+            phi: true,
+            truth: true,
+            learned: false,
+            fields: true,
+        };
+        let f = tr.frame(&fp, all, Values::Model).unwrap();
+        let pos: Vec<[f64; 2]> = x.iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
+        let r = Radius::Uniform(s.radius);
+        assert_eq!(f.phi.unwrap(), zhu_bridson_particles(&pos, r, s.r_big).unwrap());
+        let field = zhu_bridson_grid(&pos, r, s.r_big, s.grid).unwrap();
+        assert_eq!(f.truth.unwrap(), isolines(&field, s.grid, 0.0).unwrap());
+        assert_eq!(f.truth_field.unwrap(), field);
+        assert!(f.learned.is_none() && f.phi_hat.is_none());
+    }
+
+    #[test]
+    fn given_values_equal_reconstruct_grid_and_minus_r_is_the_truth() {
+        let (x, p, rho, nb) = drop_and_pool();
+        let fp = FrameParticles {
+            positions: &x,
+            pressure: &p,
+            density: &rho,
+            neighbours: &nb,
+        };
+        let s = settings();
+        let tr = Tracker::new(s, None).unwrap();
+        let pos: Vec<[f64; 2]> = x.iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
+        let vals: Vec<f64> = (0..x.len()).map(|i| -0.004 - 0.0001 * (i % 11) as f64).collect();
+        let st = Stages {
+            phi: false,
+            truth: true,
+            learned: true,
+            fields: true,
+        };
+        let f = tr
+            .frame(
+                &fp,
+                st,
+                Values::Given {
+                    phi_hat: &vals,
+                    offset: -0.002,
+                },
+            )
+            .unwrap();
+        let want = reconstruct_grid(&pos, &vals, s.r_big, s.grid, -0.002, Method::Centroid).unwrap();
+        assert_eq!(f.learned_field.unwrap(), want);
+        assert_eq!(f.learned.unwrap(), isolines(&want, s.grid, 0.0).unwrap());
+        let minus_r = vec![-s.radius; x.len()];
+        let g = tr
+            .frame(
+                &fp,
+                st,
+                Values::Given {
+                    phi_hat: &minus_r,
+                    offset: 0.0,
+                },
+            )
+            .unwrap();
+        assert_eq!(g.learned, g.truth);
+    }
+
+    #[test]
+    fn features_are_stacked_by_name_and_unknown_names_refused() {
+        let (x, p, rho, nb) = drop_and_pool();
+        let fp = FrameParticles {
+            positions: &x,
+            pressure: &p,
+            density: &rho,
+            neighbours: &nb,
+        };
+        let names: Vec<String> = ["N", "x", "rho"].iter().map(|s| s.to_string()).collect();
+        let f = frame_features(&fp, &names).unwrap();
+        assert_eq!(&f[3..6], &[nb[1] as f32, x[1][0], rho[1]]);
+        let bad = frame_features(&fp, &["z".to_string()]).unwrap_err().to_string();
+        assert!(bad.contains("unknown feature \"z\""), "{bad}");
+    }
+
+    #[test]
+    fn bad_frames_and_settings_are_named() {
+        let (x, p, rho, nb) = drop_and_pool();
+        let tr = Tracker::new(settings(), None).unwrap();
+        let short = FrameParticles {
+            positions: &x,
+            pressure: &p[1..],
+            density: &rho,
+            neighbours: &nb,
+        };
+        let st = Stages {
+            phi: true,
+            truth: true,
+            learned: false,
+            fields: false,
+        };
+        assert!(tr
+            .frame(&short, st, Values::Model)
+            .unwrap_err()
+            .to_string()
+            .contains("pressures"));
+        let mut xn = x.clone();
+        xn[3][1] = f32::NAN;
+        let fp = FrameParticles {
+            positions: &xn,
+            pressure: &p,
+            density: &rho,
+            neighbours: &nb,
+        };
+        assert!(tr
+            .frame(&fp, st, Values::Model)
+            .unwrap_err()
+            .to_string()
+            .contains("particle 3"));
+        let fp = FrameParticles {
+            positions: &x,
+            pressure: &p,
+            density: &rho,
+            neighbours: &nb,
+        };
+        let learned = Stages {
+            phi: false,
+            truth: false,
+            learned: true,
+            fields: false,
+        };
+        assert!(tr
+            .frame(&fp, learned, Values::Model)
+            .unwrap_err()
+            .to_string()
+            .contains("need a model"));
+        let mut s = settings();
+        s.r_big = 0.0;
+        assert!(Tracker::new(s, None).is_err());
+        let mut s = settings();
+        s.grid.nx = 0;
+        assert!(Tracker::new(s, None).is_err());
+    }
+}
