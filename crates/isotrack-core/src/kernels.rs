@@ -1,6 +1,16 @@
-//! SPH smoothing kernels of Müller, Charypar & Gross (2003) with their correct **2D**
-//! normalisations. All lengths are in metres; `h` is the support radius (every kernel
-//! vanishes for `r ≥ h`), not a smoothing length relative to the particle spacing.
+//! SPH smoothing kernels with their correct **2D** normalisations: the Wendland C2 kernel the
+//! solver uses for both the density and the pressure gradient, and the kernels of Müller,
+//! Charypar & Gross (2003) (the viscosity Laplacian is still used). All lengths are in
+//! metres; `h` is the support radius (every kernel vanishes for `r ≥ h`), not a smoothing
+//! length relative to the particle spacing.
+//!
+//! Density and pressure force must come from the *same* kernel: the symmetric pressure force
+//! is then minus the gradient of the internal energy `Σ m u(ρ)`, so it can only exchange
+//! energy with the motion, not create it. Müller's poly6 density with the spiky gradient is
+//! not such a pair and pumps energy into a fluid at rest (measured: a resting pool kept 4 % of
+//! `√(gH)` of mean speed). Poly6's own gradient vanishes at `r → 0` (particles pair up);
+//! Wendland C2 is smooth, has no pairing instability (Dehnen & Aly 2012) and at `h = 2.8 d`
+//! its gradient of a linear field on the lattice is 99 % of exact (spiky: 96 %).
 //!
 //! The widely copied 2D code with a spiky gradient constant of `−10/(π h⁵)` is wrong (that is
 //! the kernel's own constant); the 3D poly6 constant `315/(64π h⁹)` is wrong in 2D too.
@@ -14,6 +24,9 @@ pub struct Kernels {
     pub h: f32,
     /// `h²`, m².
     pub h2: f32,
+    inv_h: f32,
+    wendland: f32,
+    wendland_grad: f32,
     poly6: f32,
     spiky_grad: f32,
     visc_lap: f32,
@@ -24,10 +37,51 @@ impl Kernels {
         Kernels {
             h,
             h2: h * h,
+            inv_h: 1.0 / h,
+            wendland: 7.0 / (PI * h * h),
+            wendland_grad: -140.0 / (PI * h.powi(4)),
             poly6: 4.0 / (PI * h.powi(8)),
             spiky_grad: -30.0 / (PI * h.powi(5)),
             visc_lap: 40.0 / (PI * h.powi(5)),
         }
+    }
+
+    /// `1/h`, 1/m.
+    pub fn inv_h(&self) -> f32 {
+        self.inv_h
+    }
+
+    /// The constant `7/(π h²)` of [`Kernels::wendland`], for loops that sum `(1−q)⁴(1+4q)`.
+    pub fn wendland_coef(&self) -> f32 {
+        self.wendland
+    }
+
+    /// The constant `−140/(π h⁴)` of [`Kernels::wendland_grad_factor`].
+    pub fn wendland_grad_coef(&self) -> f32 {
+        self.wendland_grad
+    }
+
+    /// Wendland C2 kernel `W(r) = 7/(π h²)(1 − q)⁴(1 + 4q)`, `q = r/h`; units 1/m².
+    #[inline(always)]
+    pub fn wendland(&self, r: f32) -> f32 {
+        let q = r * self.inv_h;
+        if q >= 1.0 {
+            return 0.0;
+        }
+        let t = 1.0 - q;
+        self.wendland * t * t * t * t * (1.0 + 4.0 * q)
+    }
+
+    /// Scalar factor `s(r)` of the Wendland C2 gradient so that `∇W = s(r) · (x_i − x_j)`:
+    /// `s(r) = −140/(π h⁴)(1 − q)³`. Finite at `r = 0` (where `∇W = 0`), zero for `r ≥ h`.
+    #[inline(always)]
+    pub fn wendland_grad_factor(&self, r: f32) -> f32 {
+        let q = r * self.inv_h;
+        if q >= 1.0 {
+            return 0.0;
+        }
+        let t = 1.0 - q;
+        self.wendland_grad * t * t * t
     }
 
     /// The constant `4/(π h⁸)` of [`Kernels::poly6`], for loops that sum `(h² − r²)³` first.
@@ -109,9 +163,35 @@ mod tests {
     }
 
     #[test]
+    fn wendland_kernel_integrates_to_one_in_2d() {
+        let k = Kernels::new(0.05);
+        assert!((integrate(|r| k.wendland(r), k.h) - 1.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn wendland_gradient_matches_finite_difference_of_the_kernel() {
+        let k = Kernels::new(0.1);
+        for &r in &[0.002f32, 0.01, 0.03, 0.05, 0.08, 0.095] {
+            let e = 1e-4f64;
+            let w = |r: f64| {
+                let q = r / 0.1;
+                7.0 / (std::f64::consts::PI * 0.01) * (1.0 - q).powi(4) * (1.0 + 4.0 * q)
+            };
+            let fd = (w(r as f64 + e) - w(r as f64 - e)) / (2.0 * e);
+            let analytic = (k.wendland_grad_factor(r) * r) as f64;
+            assert!(
+                (analytic - fd).abs() < 1e-3 * fd.abs().max(1.0),
+                "r={r} {analytic} {fd}"
+            );
+        }
+    }
+
+    #[test]
     fn kernels_vanish_at_and_beyond_support() {
         let k = Kernels::new(0.1);
         for r in [0.1f32, 0.1000001, 0.2, 10.0] {
+            assert_eq!(k.wendland(r), 0.0);
+            assert_eq!(k.wendland_grad_factor(r), 0.0);
             assert_eq!(k.poly6(r * r), 0.0);
             assert_eq!(k.spiky_grad_factor(r), 0.0);
             assert_eq!(k.visc_laplacian(r), 0.0);

@@ -475,9 +475,10 @@ impl Scene {
 pub const DEFAULT_VISCOSITY_FACTOR: f64 = 0.1 / 8.0;
 
 /// Default support radius in units of d. At `h = 2.8 d` a lattice particle has 20 neighbours
-/// (the paper's 15–20), the poly6 lattice sum is within 0.04 % of ρ0 and the spiky gradient of
-/// a linear field is 96 % of exact; at the often quoted `2.4 d` (also 20 neighbours) the
-/// gradient is 90.5 % of exact, which steepens the hydrostatic profile by over 10 % (measured).
+/// (the paper's 15–20) and the Wendland C2 gradient of a linear field on the lattice is 99 %
+/// of exact (the spiky gradient the solver used before: 96 %; 90.5 % at the often quoted
+/// `2.4 d`, which steepened the hydrostatic profile by over 10 %, measured). The Wendland
+/// lattice sum, 1.0067, is normalised away (`sph::lattice_norm`).
 pub const DEFAULT_H_FACTOR: f64 = 2.8;
 
 #[cfg(test)]

@@ -5,12 +5,25 @@
 //! 1. particles are counting-sorted by cell (ties by particle id, so the order depends only
 //!    on the positions) and the arrays permuted into that order for locality;
 //! 2. one pass over the 3×3 cells builds the fluid and boundary neighbour lists (CSR) and the
-//!    summation density `ρ_i = Σ_j m W(r_ij) + Σ_b ψ_b W(r_ib)` (self included);
+//!    summation density `ρ_i = Σ_j m W(r_ij) + Σ_b ψ_b W(r_ib)` (self included; W is the
+//!    Wendland C2 kernel, the same kernel whose gradient gives the pressure force);
 //! 3. pressure `p = k(ρ − ρ0)`, clamped at zero (no tensile attraction: free surfaces do not
 //!    clump and walls do not stick; the feature `p` is this clamped value);
 //! 4. forces from the neighbour lists: symmetric pressure, Müller viscosity, boundary
 //!    pressure, gravity; then the time step from the CFL, force and viscous limits, clipped so
 //!    frames land exactly on multiples of `frame_dt`;
+//!
+//! The pressure forces (fluid and boundary) are exactly minus the gradient of the internal
+//! energy `Σ_i m u(ρ_i)` with `du/dρ = p/ρ²` and the density above: the kernel of the
+//! density and of the gradient is the same (Wendland C2), and a boundary sample, which enters
+//! `ρ_i` as `ψ_b W_ib`, pushes with `−ψ_b p_i/ρ_i² ∇W_ib` (Akinci et al. 2012), not with a
+//! mirrored `2 p_i/ρ_i²`. Pressure can then only trade energy with the motion, and viscosity
+//! takes it out: a pool released at rest settles (mean speed after 5 s 0.1 % of `√(gH)` at
+//! d = 0.02, 0.25 % at d = 0.01, 0.7 % at d = 0.005, where the default viscosity, ∝ h, is
+//! a quarter of that at 0.02 and the start-up sloshing decays that much slower; measured). With poly6 density and the spiky gradient, or with the mirrored boundary
+//! factor 2, the forces are not a gradient and pump energy into the resting pool (mean speed
+//! 4 % of `√(gH)` for ever, particles at the walls twice as fast as inside; either change
+//! alone leaves 1.2–3 %).
 //!
 //! The pressure acceleration is the standard symmetric form
 //! `a_i = −Σ_j m (p_i/ρ_i² + p_j/ρ_j²) ∇W_ij`, not Müller's `−Σ_j m (p_i+p_j)/(2ρ_j) ∇W_ij / ρ_i`:
@@ -96,6 +109,9 @@ fn scripted_drag(d: &DragPath, t: f64) -> Option<DragState> {
 pub struct Simulation {
     pub params: Params,
     pub kernels: Kernels,
+    /// `1 / (d² Σ_lattice W)`: scales the kernel so that the initial lattice (and a fluid
+    /// particle next to a flat wall) sums to exactly ρ0 (see [`lattice_norm`]).
+    pub kernel_norm: f32,
     pub obstacles: Vec<Polygon>,
     drags: Vec<DragPath>,
     live: Option<LiveDrag>,
@@ -199,9 +215,11 @@ impl Simulation {
         let n = x0.len();
         let x: Vec<[f32; 2]> = x0.iter().map(|q| [q[0] as f32, q[1] as f32]).collect();
         let v: Vec<[f32; 2]> = v0.iter().map(|q| [q[0] as f32, q[1] as f32]).collect();
+        let kernel_norm = lattice_norm(&kernels, params.d as f32);
         let mut sim = Simulation {
             params,
             kernels,
+            kernel_norm,
             obstacles: scene.obstacles.clone(),
             drags: scene.drags.clone(),
             live: None,
@@ -428,9 +446,9 @@ impl Simulation {
         std::mem::swap(&mut self.id, &mut self.tmp_id);
 
         let kern = self.kernels;
-        let w_coef = kern.poly6_coef();
+        let w_coef = kern.wendland_coef() * self.kernel_norm;
         let m_w = self.params.mass as f32 * w_coef;
-        let h2 = kern.h2;
+        let (h2, inv_h) = (kern.h2, kern.inv_h());
         let x = &self.x;
         let grid = &self.grid;
         let bnd = &self.boundary;
@@ -454,16 +472,16 @@ impl Simulation {
                     lists.bstart.push(lists.bnd.len() as u32);
                     // Branch-free scan of the candidates: every candidate is written and the
                     // list grows only by the accepted ones (about a third), so the loop has
-                    // no data-dependent branch to mispredict. `(h² − r²)₊³` sums the poly6
-                    // density; the particle itself (r = 0) gives the self term.
+                    // no data-dependent branch to mispredict. `(1 − q)₊⁴(1 + 4q)` sums the
+                    // Wendland density; the particle itself (r = 0) gives the self term.
                     let rg = grid.ranges_within(xi[0] as f64, xi[1] as f64, FLUID_REACH);
-                    let (fl, w_sum) = scan(&mut lists.fluid, x, &rg, xi, h2, i as u32);
+                    let (fl, w_sum) = scan(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32);
                     nnb[k] = fl;
                     let mut dens = m_w * w_sum;
                     if !bnd.is_empty() {
                         let rb = bnd.grid.neighbour_ranges(xi[0] as f64, xi[1] as f64);
                         // ψ_b is already a mass (ρ0·d²), so no m here.
-                        dens += w_coef * scan_weighted(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2);
+                        dens += w_coef * scan_weighted(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h);
                     }
                     rho[k] = dens;
                     p[k] = (k_eos * (dens - rho0)).max(0.0);
@@ -490,7 +508,9 @@ impl Simulation {
         let (x, v, aux) = (&self.x, &self.v, &self.aux);
         let bnd = &self.boundary;
         let chunks = &self.fl_chunks;
-        let (h, c_spiky, c_visc) = (kern.h, kern.spiky_grad_coef(), mu * m * kern.visc_lap_coef());
+        let (h, inv_h) = (kern.h, kern.inv_h());
+        let c_grad = kern.wendland_grad_coef() * self.kernel_norm;
+        let c_visc = mu * m * kern.visc_lap_coef();
         self.acc.par_chunks_mut(CHUNK).enumerate().for_each(|(ci, acc)| {
             let lists = &chunks[ci];
             for k in 0..acc.len() {
@@ -504,10 +524,11 @@ impl Simulation {
                     let (xj, vj, [pj_rho2, inv_rhoj]) = (x[j], v[j], aux[j]);
                     let dx = [xi[0] - xj[0], xi[1] - xj[1]];
                     let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
-                    // The list holds only r < h; coincident particles (r = 0) exert nothing.
+                    // The list holds only r < h; coincident particles (r = 0) exert nothing
+                    // (∇W = s(r)·dx with a finite s).
                     let t = h - r;
-                    let inv_r = if r > 0.0 { 1.0 / r } else { 0.0 };
-                    let pa = -m * (pi_rho2 + pj_rho2) * (c_spiky * t * t * inv_r);
+                    let q = 1.0 - r * inv_h;
+                    let pa = -m * (pi_rho2 + pj_rho2) * (c_grad * q * q * q);
                     let vf = c_visc * inv_rhoj * t;
                     ap[0] += pa * dx[0];
                     ap[1] += pa * dx[1];
@@ -515,14 +536,19 @@ impl Simulation {
                     f[1] += vf * (vj[1] - vi[1]);
                 }
                 let mut a = [ap[0] + f[0] * inv_rhoi + g[0], ap[1] + f[1] * inv_rhoi + g[1]];
-                // Boundary samples mirror the particle's own pressure and density.
-                let pb = 2.0 * pi_rho2;
+                // Boundary samples push with `−ψ_b p_i/ρ_i² ∇W` (Akinci 2012): the gradient
+                // of their `ψ_b W` share of the density, so no energy is made at the walls.
+                // (Mirroring the particle's pressure, `2 p_i/ρ_i²`, is not a gradient: it
+                // made the particles at the walls twice as fast as inside a resting pool.)
                 for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
                     let b = b as usize;
                     let xb = bnd.x[b];
                     let dx = [xi[0] - xb[0], xi[1] - xb[1]];
                     let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
-                    let s = -bnd.psi[b] * pb * kern.spiky_grad_factor(r);
+                    let s = -bnd.psi[b] * pi_rho2 * c_grad * {
+                        let q = (1.0 - r * inv_h).max(0.0);
+                        q * q * q
+                    };
                     a[0] += s * dx[0];
                     a[1] += s * dx[1];
                 }
@@ -680,6 +706,24 @@ impl Simulation {
     }
 }
 
+/// `1 / (d² Σ W)` over the square lattice of spacing `d` (self included), so that the lattice
+/// the fluid starts on, and a particle at a flat wall of boundary samples, sum to ρ0. The
+/// Wendland sum at `h = 2.8 d` is 1.0067: unnormalised, the fluid starts 0.67 % over-dense
+/// (7.8 kPa at the default stiffness, more than the hydrostatic pressure at the bottom of a
+/// 0.3 m pool) and the start-up rings. Density and pressure force are scaled alike, so the
+/// force stays the gradient of the energy.
+pub fn lattice_norm(kern: &Kernels, d: f32) -> f32 {
+    let n = (kern.h / d).ceil() as i32 + 1;
+    let mut s = 0.0f64;
+    for j in -n..=n {
+        for i in -n..=n {
+            let r = ((i * i + j * j) as f64).sqrt() * d as f64;
+            s += kern.wendland(r as f32) as f64;
+        }
+    }
+    (1.0 / (s * (d as f64) * (d as f64))) as f32
+}
+
 /// Below this many particles a step runs on one thread: splitting its passes costs more
 /// than it saves (measured, 2 cores, dam break: 1.5k particles 363 µs per step on one
 /// thread against 467 µs on two; even at 2.5k; two threads ahead from 4k).
@@ -709,10 +753,28 @@ fn permute<T: Copy + Send + Sync>(src: &[T], order: &[u32], dst: &mut [T]) {
         .for_each(|(d, &k)| *d = src[k as usize]);
 }
 
-/// Appends to `out` the candidates of `rg` within `h2` of `xi` (excluding `self_slot`) and
-/// returns their number and `Σ (h² − r²)₊³` over all candidates, the particle itself included.
+/// The Wendland C2 shape `(1 − q)₊⁴(1 + 4q)` at `q = √r2 / h` (zero from `q = 1` on).
 #[inline(always)]
-fn scan(out: &mut Vec<u32>, x: &[[f32; 2]], rg: &NeighbourRanges, xi: [f32; 2], h2: f32, self_slot: u32) -> (u32, f32) {
+fn wendland_shape(r2: f32, inv_h: f32) -> f32 {
+    let q = r2.sqrt() * inv_h;
+    let t = (1.0 - q).max(0.0);
+    let t2 = t * t;
+    t2 * t2 * (1.0 + 4.0 * q)
+}
+
+/// Appends to `out` the candidates of `rg` within `h2` of `xi` (excluding `self_slot`) and
+/// returns their number and the Wendland sum `Σ (1 − q)₊⁴(1 + 4q)` over all candidates, the
+/// particle itself included.
+#[inline(always)]
+fn scan(
+    out: &mut Vec<u32>,
+    x: &[[f32; 2]],
+    rg: &NeighbourRanges,
+    xi: [f32; 2],
+    h2: f32,
+    inv_h: f32,
+    self_slot: u32,
+) -> (u32, f32) {
     let start = out.len();
     let mut n = start;
     let mut w = [0.0f32; LANES];
@@ -730,8 +792,7 @@ fn scan(out: &mut Vec<u32>, x: &[[f32; 2]], rg: &NeighbourRanges, xi: [f32; 2], 
                 r2[l] = ex * ex + ey * ey;
             }
             for l in 0..LANES {
-                let t = (h2 - r2[l]).max(0.0);
-                w[l] += t * t * t;
+                w[l] += wendland_shape(r2[l], inv_h);
             }
             for (l, &q) in r2.iter().enumerate() {
                 out[n] = (s + l) as u32;
@@ -742,8 +803,7 @@ fn scan(out: &mut Vec<u32>, x: &[[f32; 2]], rg: &NeighbourRanges, xi: [f32; 2], 
         for xj in &x[s..b] {
             let (ex, ey) = (xi[0] - xj[0], xi[1] - xj[1]);
             let r2 = ex * ex + ey * ey;
-            let t = (h2 - r2).max(0.0);
-            w[0] += t * t * t;
+            w[0] += wendland_shape(r2, inv_h);
             out[n] = s as u32;
             n += ((r2 < h2) & (s as u32 != self_slot)) as usize;
             s += 1;
@@ -764,7 +824,15 @@ const LANES: usize = 4;
 
 /// As [`scan`] for boundary samples, weighting each by its `psi` (no self to skip).
 #[inline(always)]
-fn scan_weighted(out: &mut Vec<u32>, x: &[[f32; 2]], psi: &[f32], rg: &NeighbourRanges, xi: [f32; 2], h2: f32) -> f32 {
+fn scan_weighted(
+    out: &mut Vec<u32>,
+    x: &[[f32; 2]],
+    psi: &[f32],
+    rg: &NeighbourRanges,
+    xi: [f32; 2],
+    h2: f32,
+    inv_h: f32,
+) -> f32 {
     let mut n = out.len();
     let mut w = 0.0f32;
     out.resize(n + candidates(rg), 0);
@@ -772,8 +840,7 @@ fn scan_weighted(out: &mut Vec<u32>, x: &[[f32; 2]], psi: &[f32], rg: &Neighbour
         let (a, b) = (a as usize, b as usize);
         for ((s, xj), &ps) in (a..b).zip(&x[a..b]).zip(&psi[a..b]) {
             let r2 = (xi[0] - xj[0]) * (xi[0] - xj[0]) + (xi[1] - xj[1]) * (xi[1] - xj[1]);
-            let t = (h2 - r2).max(0.0);
-            w += ps * (t * t * t);
+            w += ps * wendland_shape(r2, inv_h);
             out[n] = s as u32;
             n += (r2 < h2) as usize;
         }
