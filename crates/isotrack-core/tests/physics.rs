@@ -2,15 +2,12 @@
 
 use isotrack_core::{Scene, Simulation};
 
-/// A resting tank. Its viscosity is raised so the acoustic waves of the start-up decay within
-/// the settling time; viscosity has no part in the hydrostatic balance that is checked.
+/// A pool 0.3 m deep in a 0.6 m × 0.6 m box, at the default physics (what users get).
 fn tank(spacing: f64, depth: f64) -> String {
     format!(
         r#"
 name = "tank"
 spacing = {spacing}
-[physics]
-viscosity = 40.0
 [domain]
 min = [0.0, 0.0]
 max = [0.6, 0.6]
@@ -20,88 +17,113 @@ rect = {{ min = [0.0, 0.0], max = [0.6, {depth}] }}
     )
 }
 
-#[test]
-fn hydrostatic_tank_settles_to_rest_density_and_linear_pressure() {
+/// A pool released at rest from the lattice must come to rest: after 5 s its mean speed is
+/// at most 0.5 % of `√(gH)`, no particle has risen more than 1.5 d above the still surface
+/// at any time, the density is within 1 % of ρ0 and the pressure is hydrostatic. (Before the
+/// pressure forces were made the gradient of the internal energy, the mean speed stayed at
+/// 4 % of `√(gH)` and dp/dz came out 9–16 % steep.)
+fn pool_settles(spacing: f64) {
     let depth = 0.3;
-    let scene = Scene::parse(&tank(0.01, depth), None).unwrap();
-    let mut sim = Simulation::new(&scene, 0).unwrap();
-    // Settle for 2 s.
-    for _ in 0..120 {
-        sim.step_frame().unwrap();
-    }
-    let rho0 = sim.params.rho0;
-    let n = sim.len();
-    let mean_rho: f64 = sim.rho_by_id.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
-    println!("mean density {mean_rho}");
-    assert!((mean_rho - rho0).abs() / rho0 < 0.02, "mean density {mean_rho}");
-    // Free-surface height: the height of the column at rest density, total mass / (ρ0·width)
-    // (the top particle row sits half a spacing lower and the top layers are under-dense).
     let width = 0.6;
-    let top = n as f64 * sim.params.mass / (rho0 * width);
     let g = 9.81;
-    let h = sim.params.h;
-    // Pressure against depth below the top layers, away from the walls (2h): per-particle
-    // WCSPH pressure carries acoustic noise, so compare the profile averaged in depth bins.
-    // Averaged over the last 1 s of frames as well as in depth bins (the start-up sloshing
-    // has not died out entirely after 2 s, and its phase is chaotic).
-    // Bins of 6 d: narrower ones resolve the standing acoustic wave left from the start-up
-    // (adjacent 3 d bins alternate by up to ±8 %, with a phase that depends on rounding).
-    let bin = 6.0 * sim.params.d;
+    let scene = Scene::parse(&tank(spacing, depth), None).unwrap();
+    let mut sim = Simulation::new(&scene, 0).unwrap();
+    let (n, rho0, d, h) = (sim.len(), sim.params.rho0, sim.params.d, sim.params.h);
+    // Still surface: the height of the column at rest density.
+    let top = n as f64 * sim.params.mass / (rho0 * width);
+    let u = (g * depth).sqrt();
+    let speed = |sim: &Simulation| {
+        sim.v_by_id
+            .iter()
+            .map(|v| ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt())
+            .sum::<f64>()
+            / n as f64
+    };
+    let mut highest = f64::MIN;
+    // Pressure against depth over the last second, below the top layers and 2h from the walls.
+    let mut pts: Vec<(f64, f64)> = Vec::new();
+    // Bins of 5 cm: at least two full ones below the top 2h and above the floor's 2h at
+    // d = 0.02, several at d = 0.01.
+    let bin = depth / 6.0;
     let nb = ((top / bin).ceil() as usize).max(1);
     let mut sums = vec![(0.0f64, 0.0f64, 0usize); nb];
-    let mut pts: Vec<(f64, f64)> = Vec::new();
-    for _ in 0..60 {
+    for f in 0..300 {
         sim.step_frame().unwrap();
-        for i in 0..n {
-            let x = sim.x_by_id[i];
-            let z = top - x[1] as f64;
-            if z > 2.0 * h && (x[1] as f64) > 2.0 * h && (x[0] as f64) > 2.0 * h && (x[0] as f64) < width - 2.0 * h {
-                let b = ((z / bin) as usize).min(nb - 1);
-                sums[b].0 += sim.p_by_id[i] as f64;
-                sums[b].1 += z;
-                sums[b].2 += 1;
-                pts.push((z, sim.p_by_id[i] as f64));
+        let ymax = sim.x_by_id.iter().map(|x| x[1] as f64).fold(f64::MIN, f64::max);
+        highest = highest.max(ymax - top);
+        if f >= 240 {
+            for i in 0..n {
+                let x = sim.x_by_id[i];
+                let (xx, yy) = (x[0] as f64, x[1] as f64);
+                let z = top - yy;
+                if z > 2.0 * h && yy > 2.0 * h && xx > 2.0 * h && xx < width - 2.0 * h {
+                    let p = sim.p_by_id[i] as f64;
+                    pts.push((z, p));
+                    let b = ((z / bin) as usize).min(nb - 1);
+                    sums[b].0 += p;
+                    sums[b].1 += z;
+                    sums[b].2 += 1;
+                }
             }
         }
     }
-    let mut worst: f64 = 0.0;
-    let mut count = 0;
-    // Least-squares slope dp/dz over the particles below the top layers: must be ρ0·g.
+    let mean_speed = speed(&sim) / u;
+    let mean_rho = sim.rho_by_id.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
+    let rho_err = (mean_rho - rho0).abs() / rho0;
     let mz = pts.iter().map(|p| p.0).sum::<f64>() / pts.len() as f64;
     let mp = pts.iter().map(|p| p.1).sum::<f64>() / pts.len() as f64;
     let slope =
         pts.iter().map(|p| (p.0 - mz) * (p.1 - mp)).sum::<f64>() / pts.iter().map(|p| (p.0 - mz).powi(2)).sum::<f64>();
-    println!("dp/dz = {slope:.1} Pa/m, rho0 g = {:.1}", rho0 * g);
-    assert!(
-        (slope - rho0 * g).abs() / (rho0 * g) < 0.10,
-        "hydrostatic gradient {slope}"
+    let grad = slope / (rho0 * g);
+    println!(
+        "d = {d}: {n} particles, mean speed {:.3} % of sqrt(gH), highest {:.2} d above the still \
+         surface, mean density error {:.3} %, dp/dz = {grad:.4} rho0 g",
+        100.0 * mean_speed,
+        highest / d,
+        100.0 * rho_err
     );
-    // Bins at least half as full as the fullest (the partial top and bottom bins are left out).
+    assert!(
+        mean_speed <= 0.005,
+        "mean speed {:.3} % of sqrt(gH)",
+        100.0 * mean_speed
+    );
+    assert!(
+        highest <= 1.5 * d,
+        "a particle rose {:.2} d above the still surface",
+        highest / d
+    );
+    assert!(rho_err <= 0.01, "mean density off by {:.3} %", 100.0 * rho_err);
+    // The Wendland gradient of a linear field on the lattice is 99 % of exact, and at the
+    // floor the pressure is carried by the boundary samples' share of the density: measured
+    // dp/dz within +2 % (d = 0.01) and +5 % (d = 0.02, 15 rows deep) of ρ0 g.
+    assert!((grad - 1.0).abs() < 0.06, "hydrostatic gradient {grad:.4} rho0 g");
+    // Depth bins at least half as full as the fullest (the partial top and bottom bins are
+    // left out): each within 10 % of ρ0 g z.
     let full = sums.iter().map(|b| b.2).max().unwrap_or(0);
+    let mut count = 0;
     for (ps, zs, c) in sums {
         if 2 * c >= full {
-            let expect = rho0 * g * zs / c as f64;
-            let rel = (ps / c as f64 - expect).abs() / expect;
-            println!(
-                "depth {:.3} m: p {:.0} Pa, rho0 g z {:.0} Pa ({} particles)",
-                zs / c as f64,
-                ps / c as f64,
-                expect,
-                c
+            let (pm, zm) = (ps / c as f64, zs / c as f64);
+            let expect = rho0 * g * zm;
+            println!("depth {zm:.3} m: p {pm:.0} Pa, rho0 g z {expect:.0} Pa ({c} samples)");
+            assert!(
+                (pm - expect).abs() / expect < 0.10,
+                "pressure at {zm:.3} m: {pm:.0} Pa, expected {expect:.0}"
             );
-            worst = worst.max(rel);
             count += 1;
         }
     }
-    // Speeds have decayed: the tank is at rest.
-    let vmax = sim
-        .v_by_id
-        .iter()
-        .map(|v| ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt())
-        .fold(0.0, f64::max);
-    println!("vmax {vmax}");
-    assert!(count >= 3);
-    assert!(worst < 0.10, "pressure off by {worst}");
+    assert!(count >= 2);
+}
+
+#[test]
+fn pool_released_at_rest_settles_at_d_0_02() {
+    pool_settles(0.02);
+}
+
+#[test]
+fn pool_released_at_rest_settles_at_d_0_01() {
+    pool_settles(0.01);
 }
 
 #[test]
