@@ -110,3 +110,18 @@ fn probe() {
     );
     println!("SERIES speed% per 0.5 s:{series}");
 }
+
+#[test]
+#[ignore]
+fn surge() {
+    let text = include_str!("../../../python/isotrack/scenes/dam_break.toml");
+    let scene = Scene::parse(text, None).unwrap();
+    let mut sim = Simulation::new(&scene, 0).unwrap();
+    for f in 1..=30 {
+        sim.step_frame().unwrap();
+        if f % 6 == 0 {
+            let xmax = sim.x_by_id.iter().map(|x| x[0] as f64).fold(f64::MIN, f64::max);
+            println!("SURGE t={:.2} front x={xmax:.3} m", sim.time);
+        }
+    }
+}
