@@ -1,6 +1,7 @@
 //! SPH smoothing kernels with their correct **2D** normalisations: the Wendland C2 kernel the
 //! solver uses for both the density and the pressure gradient, and the kernels of Müller,
-//! Charypar & Gross (2003) (the viscosity Laplacian is still used). All lengths are in
+//! Charypar & Gross (2003) (the viscosity Laplacian; poly6 and spiky with
+//! `physics.kernel = "muller"`, see [`Kernel`]). All lengths are in
 //! metres; `h` is the support radius (every kernel vanishes for `r ≥ h`), not a smoothing
 //! length relative to the particle spacing.
 //!
@@ -16,6 +17,40 @@
 //! the kernel's own constant); the 3D poly6 constant `315/(64π h⁹)` is wrong in 2D too.
 
 use std::f32::consts::PI;
+
+/// Which kernels the solver uses for the density and the pressure force (the scene's
+/// `physics.kernel`). The viscosity is Müller's Laplacian in both.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Kernel {
+    /// `"wendland"` (the default): Wendland C2 density and pressure gradient, the boundary
+    /// force `−ψ_b p_i/ρ_i² ∇W` and the lattice normalisation (`sph::lattice_norm`); the
+    /// pressure force is the gradient of the internal energy and a pool at rest settles.
+    #[default]
+    Wendland,
+    /// `"muller"`: the paper's Müller kernels as the solver had them for the study, poly6
+    /// density, spiky gradient, boundary samples mirroring the particle's pressure
+    /// (`2 p_i/ρ_i²`), no normalisation. Kept to reproduce the study; a pool at rest does not
+    /// settle (about 4 % of `√(gH)` of mean speed).
+    Muller,
+}
+
+impl Kernel {
+    /// Every kernel, the default first.
+    pub const ALL: [Kernel; 2] = [Kernel::Wendland, Kernel::Muller];
+
+    /// The scene name of the kernel (`"wendland"`, `"muller"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Wendland => "wendland",
+            Kernel::Muller => "muller",
+        }
+    }
+
+    /// The kernel of a scene name, `None` for an unknown one.
+    pub fn from_name(name: &str) -> Option<Kernel> {
+        Kernel::ALL.into_iter().find(|k| k.name() == name)
+    }
+}
 
 /// Precomputed kernel constants for one support radius `h` (metres).
 #[derive(Clone, Copy, Debug)]

@@ -19,6 +19,7 @@ pub mod sph;
 pub mod tracker;
 
 pub use error::{Error, Result};
+pub use kernels::Kernel;
 pub use levelset::{GridSpec, Method, Radius};
 pub use model::Model;
 pub use scene::Scene;

@@ -20,6 +20,13 @@
 //! h_factor = 2.8                # support radius h = h_factor · d
 //! jitter = 0.0                  # initial random displacement, fraction of d (seeded)
 //! drag_speed_cap = 3.0          # m/s cap on a mouse drag's speed (default c/10)
+//! kernel = "wendland"           # "wendland" (default): Wendland C2 density and pressure
+//!                               #   gradient, boundary force −ψ_b p_i/ρ_i² ∇W, lattice-
+//!                               #   normalised; a pool at rest settles (see `sph`).
+//!                               # "muller": the paper's poly6 density, spiky gradient and
+//!                               #   mirrored boundary pressure 2 p_i/ρ_i², bit for bit the
+//!                               #   solver of the study (`isotrack reproduce`); does not
+//!                               #   come to rest (~4 % of √(gH)).
 //! [[fluid]]                     # one shape key each: rect, polygon or circle
 //! rect = { min = [0.0, 0.0], max = [0.5, 0.8] }
 //! velocity = [0.0, 0.0]
@@ -34,6 +41,7 @@
 
 use crate::error::{Error, Result};
 use crate::geometry::Polygon;
+pub use crate::kernels::Kernel;
 use rand::{Rng, SeedableRng};
 use serde::Deserialize;
 
@@ -94,6 +102,8 @@ pub struct Physics {
     pub h_factor: Option<f64>,
     pub jitter: Option<f64>,
     pub drag_speed_cap: Option<f64>,
+    /// `"wendland"` or `"muller"` (see [`Kernel`]).
+    pub kernel: Option<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -161,6 +171,8 @@ pub struct Params {
     pub jitter: f64,
     /// Cap on the speed of a mouse drag, m/s.
     pub drag_speed_cap: f64,
+    /// Density and pressure-force kernels (`physics.kernel`, default Wendland C2).
+    pub kernel: Kernel,
     /// Level-set particle radius r = 0.5 d and Zhu–Bridson radius R = 2 d (design.md §6).
     pub radius: f64,
     pub r_zb: f64,
@@ -311,6 +323,17 @@ impl Scene {
             )));
         }
         let drag_speed_cap = pos(ph.drag_speed_cap, "drag_speed_cap", c / 10.0)?;
+        let kernel = match ph.kernel.as_deref() {
+            None => Kernel::default(),
+            Some(name) => Kernel::from_name(name).ok_or_else(|| {
+                let allowed: Vec<String> = Kernel::ALL.iter().map(|k| format!("\"{}\"", k.name())).collect();
+                scene_err(format!(
+                    "physics.kernel must be one of {} (default \"{}\"), got {name:?}",
+                    allowed.join(", "),
+                    Kernel::default().name()
+                ))
+            })?,
+        };
         let params = Params {
             d,
             h: h_factor * d,
@@ -325,6 +348,7 @@ impl Scene {
             open: dom.open,
             jitter,
             drag_speed_cap,
+            kernel,
             radius: 0.5 * d,
             r_zb: 2.0 * d,
         };
@@ -530,6 +554,33 @@ rect = { min = [0.0, 0.0], max = [0.5, 0.5] }
             .contains("outside the domain"));
         assert!(Scene::parse("name = ", None).is_err());
         assert!(Scene::parse(MIN, Some(1e-6)).unwrap_err().to_string().contains("limit"));
+    }
+
+    #[test]
+    fn kernel_defaults_to_wendland_and_muller_is_selectable() {
+        assert_eq!(Scene::parse(MIN, None).unwrap().params.kernel, Kernel::Wendland);
+        for (name, k) in [("wendland", Kernel::Wendland), ("muller", Kernel::Muller)] {
+            let text = format!("{MIN}[physics]\nkernel = \"{name}\"\n");
+            assert_eq!(Scene::parse(&text, None).unwrap().params.kernel, k);
+            assert_eq!(k.name(), name);
+        }
+    }
+
+    #[test]
+    fn unknown_kernel_is_an_error_naming_the_allowed_values() {
+        for bad in ["\"cubic\"", "\"Muller\"", "\"\""] {
+            let text = format!("{MIN}[physics]\nkernel = {bad}\n");
+            let e = Scene::parse(&text, None).unwrap_err().to_string();
+            assert!(
+                e.contains("physics.kernel") && e.contains("\"wendland\"") && e.contains("\"muller\""),
+                "{e}"
+            );
+        }
+        // Not a string at all: the TOML error names the key.
+        let e = Scene::parse(&format!("{MIN}[physics]\nkernel = 2\n"), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("string"), "{e}");
     }
 
     #[test]

@@ -288,6 +288,7 @@ impl Simulation {
         )?;
         d.set_item("open", p.open)?;
         d.set_item("drag_speed_cap", p.drag_speed_cap)?;
+        d.set_item("kernel", p.kernel.name())?;
         d.set_item("last_dt", self.sim.last_dt)?;
         Ok(d)
     }
