@@ -6,7 +6,8 @@
 //!    on the positions) and the arrays permuted into that order for locality;
 //! 2. one pass over the 3×3 cells builds the fluid and boundary neighbour lists (CSR) and the
 //!    summation density `ρ_i = Σ_j m W(r_ij) + Σ_b ψ_b W(r_ib)` (self included; W is the
-//!    Wendland C2 kernel, the same kernel whose gradient gives the pressure force);
+//!    Wendland C2 kernel, the same kernel whose gradient gives the pressure force, by
+//!    default; see `physics.kernel` below);
 //! 3. pressure `p = k(ρ − ρ0)`, clamped at zero (no tensile attraction: free surfaces do not
 //!    clump and walls do not stick; the feature `p` is this clamped value);
 //! 4. forces from the neighbour lists: symmetric pressure, Müller viscosity, boundary
@@ -20,10 +21,20 @@
 //! mirrored `2 p_i/ρ_i²`. Pressure can then only trade energy with the motion, and viscosity
 //! takes it out: a pool released at rest settles (mean speed after 5 s 0.1 % of `√(gH)` at
 //! d = 0.02, 0.25 % at d = 0.01, 0.7 % at d = 0.005, where the default viscosity, ∝ h, is
-//! a quarter of that at 0.02 and the start-up sloshing decays that much slower; measured). With poly6 density and the spiky gradient, or with the mirrored boundary
-//! factor 2, the forces are not a gradient and pump energy into the resting pool (mean speed
+//! a quarter of that at 0.02 and the start-up sloshing decays that much slower; measured).
+//! With poly6 density and the spiky gradient, or with the mirrored boundary factor 2, the
+//! forces are not a gradient and pump energy into the resting pool (mean speed
 //! 4 % of `√(gH)` for ever, particles at the walls twice as fast as inside; either change
 //! alone leaves 1.2–3 %).
+//!
+//! That older solver is kept as `physics.kernel = "muller"` ([`Kernel::Muller`]; the default
+//! is `"wendland"`): poly6 density, spiky gradient, the mirrored boundary factor 2 and no
+//! lattice normalisation, bit for bit as the paper study (`isotrack reproduce`) ran it
+//! (`tests/muller_bits.rs` checks checksums taken on the pre-fix commit). It is there to
+//! reproduce the study, not for new work: it does not come to rest (a resting pool keeps
+//! ~4 % of `√(gH)` of mean speed; `tests/physics.rs`). Each pass matches on the kernel once
+//! and runs a loop monomorphised for it (the `Form` trait), so the choice costs nothing per
+//! pair.
 //!
 //! The pressure acceleration is the standard symmetric form
 //! `a_i = −Σ_j m (p_i/ρ_i² + p_j/ρ_j²) ∇W_ij`, not Müller's `−Σ_j m (p_i+p_j)/(2ρ_j) ∇W_ij / ρ_i`:
@@ -39,7 +50,7 @@
 use crate::boundary::Boundary;
 use crate::error::{Error, Result};
 use crate::geometry::Polygon;
-use crate::kernels::Kernels;
+use crate::kernels::{Kernel, Kernels};
 use crate::neighbors::{CellGrid, NeighbourRanges};
 use crate::scene::{DragPath, Params, Scene};
 use rayon::prelude::*;
@@ -110,7 +121,8 @@ pub struct Simulation {
     pub params: Params,
     pub kernels: Kernels,
     /// `1 / (d² Σ_lattice W)`: scales the kernel so that the initial lattice (and a fluid
-    /// particle next to a flat wall) sums to exactly ρ0 (see [`lattice_norm`]).
+    /// particle next to a flat wall) sums to exactly ρ0 (see [`lattice_norm`]); 1 for
+    /// [`Kernel::Muller`], which the study ran unnormalised.
     pub kernel_norm: f32,
     pub obstacles: Vec<Polygon>,
     drags: Vec<DragPath>,
@@ -215,7 +227,10 @@ impl Simulation {
         let n = x0.len();
         let x: Vec<[f32; 2]> = x0.iter().map(|q| [q[0] as f32, q[1] as f32]).collect();
         let v: Vec<[f32; 2]> = v0.iter().map(|q| [q[0] as f32, q[1] as f32]).collect();
-        let kernel_norm = lattice_norm(&kernels, params.d as f32);
+        let kernel_norm = match params.kernel {
+            Kernel::Wendland => lattice_norm(&kernels, params.d as f32),
+            Kernel::Muller => 1.0,
+        };
         let mut sim = Simulation {
             params,
             kernels,
@@ -444,9 +459,18 @@ impl Simulation {
         std::mem::swap(&mut self.v, &mut self.tmp2);
         permute(&self.id, order, &mut self.tmp_id);
         std::mem::swap(&mut self.id, &mut self.tmp_id);
+        // One match per pass: the loops are monomorphised per kernel, no branch per pair.
+        match self.params.kernel {
+            Kernel::Wendland => self.densities::<WendlandForm>(),
+            Kernel::Muller => self.densities::<MullerForm>(),
+        }
+    }
 
+    /// Neighbour lists, density, pressure and counts of the cell-ordered particles.
+    fn densities<F: Form>(&mut self) {
         let kern = self.kernels;
-        let w_coef = kern.wendland_coef() * self.kernel_norm;
+        // × kernel_norm: 1 for Müller, so its constants are bit for bit the study's.
+        let w_coef = F::density_coef(&kern) * self.kernel_norm;
         let m_w = self.params.mass as f32 * w_coef;
         let (h2, inv_h) = (kern.h2, kern.inv_h());
         let x = &self.x;
@@ -472,16 +496,17 @@ impl Simulation {
                     lists.bstart.push(lists.bnd.len() as u32);
                     // Branch-free scan of the candidates: every candidate is written and the
                     // list grows only by the accepted ones (about a third), so the loop has
-                    // no data-dependent branch to mispredict. `(1 − q)₊⁴(1 + 4q)` sums the
-                    // Wendland density; the particle itself (r = 0) gives the self term.
+                    // no data-dependent branch to mispredict. `F::shape` sums the density
+                    // (Wendland `(1 − q)₊⁴(1 + 4q)`, poly6 `(h² − r²)₊³`); the particle
+                    // itself (r = 0) gives the self term.
                     let rg = grid.ranges_within(xi[0] as f64, xi[1] as f64, FLUID_REACH);
-                    let (fl, w_sum) = scan(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32);
+                    let (fl, w_sum) = scan::<F>(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32);
                     nnb[k] = fl;
                     let mut dens = m_w * w_sum;
                     if !bnd.is_empty() {
                         let rb = bnd.grid.neighbour_ranges(xi[0] as f64, xi[1] as f64);
                         // ψ_b is already a mass (ρ0·d²), so no m here.
-                        dens += w_coef * scan_weighted(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h);
+                        dens += w_coef * scan_weighted::<F>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h);
                     }
                     rho[k] = dens;
                     p[k] = (k_eos * (dens - rho0)).max(0.0);
@@ -493,10 +518,6 @@ impl Simulation {
 
     /// Accelerations (m/s²) from pressure, viscosity, boundaries and gravity.
     fn forces(&mut self) {
-        let kern = self.kernels;
-        let m = self.params.mass as f32;
-        let mu = self.params.mu as f32;
-        let g = [self.params.gravity[0] as f32, self.params.gravity[1] as f32];
         // Per particle once: p/ρ² and 1/ρ, so the pair loop has no division by ρ.
         self.aux
             .par_iter_mut()
@@ -505,11 +526,23 @@ impl Simulation {
                 let inv = 1.0 / r;
                 *a = [p * inv * inv, inv];
             });
+        match self.params.kernel {
+            Kernel::Wendland => self.pair_forces::<WendlandForm>(),
+            Kernel::Muller => self.pair_forces::<MullerForm>(),
+        }
+    }
+
+    /// The pair loops of [`Simulation::forces`] for one kernel (`aux` already filled).
+    fn pair_forces<F: Form>(&mut self) {
+        let kern = self.kernels;
+        let m = self.params.mass as f32;
+        let mu = self.params.mu as f32;
+        let g = [self.params.gravity[0] as f32, self.params.gravity[1] as f32];
         let (x, v, aux) = (&self.x, &self.v, &self.aux);
         let bnd = &self.boundary;
         let chunks = &self.fl_chunks;
         let (h, inv_h) = (kern.h, kern.inv_h());
-        let c_grad = kern.wendland_grad_coef() * self.kernel_norm;
+        let c_grad = F::grad_coef(&kern) * self.kernel_norm;
         let c_visc = mu * m * kern.visc_lap_coef();
         self.acc.par_chunks_mut(CHUNK).enumerate().for_each(|(ci, acc)| {
             let lists = &chunks[ci];
@@ -525,10 +558,9 @@ impl Simulation {
                     let dx = [xi[0] - xj[0], xi[1] - xj[1]];
                     let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
                     // The list holds only r < h; coincident particles (r = 0) exert nothing
-                    // (∇W = s(r)·dx with a finite s).
+                    // (∇W = s(r)·dx: Wendland's s is finite, the spiky s is set to 0).
                     let t = h - r;
-                    let q = 1.0 - r * inv_h;
-                    let pa = -m * (pi_rho2 + pj_rho2) * (c_grad * q * q * q);
+                    let pa = -m * (pi_rho2 + pj_rho2) * F::grad(r, h, inv_h, c_grad);
                     let vf = c_visc * inv_rhoj * t;
                     ap[0] += pa * dx[0];
                     ap[1] += pa * dx[1];
@@ -538,17 +570,15 @@ impl Simulation {
                 let mut a = [ap[0] + f[0] * inv_rhoi + g[0], ap[1] + f[1] * inv_rhoi + g[1]];
                 // Boundary samples push with `−ψ_b p_i/ρ_i² ∇W` (Akinci 2012): the gradient
                 // of their `ψ_b W` share of the density, so no energy is made at the walls.
-                // (Mirroring the particle's pressure, `2 p_i/ρ_i²`, is not a gradient: it
-                // made the particles at the walls twice as fast as inside a resting pool.)
+                // (Mirroring the particle's pressure, `2 p_i/ρ_i²`, as Müller does, is not a
+                // gradient: it made the particles at the walls twice as fast as inside a
+                // resting pool.)
                 for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
                     let b = b as usize;
                     let xb = bnd.x[b];
                     let dx = [xi[0] - xb[0], xi[1] - xb[1]];
                     let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
-                    let s = -bnd.psi[b] * pi_rho2 * c_grad * {
-                        let q = (1.0 - r * inv_h).max(0.0);
-                        q * q * q
-                    };
+                    let s = F::boundary(bnd.psi[b], pi_rho2, r, &kern, inv_h, c_grad);
                     a[0] += s * dx[0];
                     a[1] += s * dx[1];
                 }
@@ -753,20 +783,93 @@ fn permute<T: Copy + Send + Sync>(src: &[T], order: &[u32], dst: &mut [T]) {
         .for_each(|(d, &k)| *d = src[k as usize]);
 }
 
-/// The Wendland C2 shape `(1 − q)₊⁴(1 + 4q)` at `q = √r2 / h` (zero from `q = 1` on).
-#[inline(always)]
-fn wendland_shape(r2: f32, inv_h: f32) -> f32 {
-    let q = r2.sqrt() * inv_h;
-    let t = (1.0 - q).max(0.0);
-    let t2 = t * t;
-    t2 * t2 * (1.0 + 4.0 * q)
+/// The per-pair formulas of one [`Kernel`]. Each pass matches on `Params::kernel` once and
+/// runs its loops monomorphised for that form, so no pair loop branches on the choice.
+trait Form {
+    /// Constant of the density shape, before `kernel_norm`.
+    fn density_coef(k: &Kernels) -> f32;
+    /// Constant of the gradient factor, before `kernel_norm`.
+    fn grad_coef(k: &Kernels) -> f32;
+    /// Density shape of a candidate at squared distance `r2`; zero for `r2 ≥ h²`.
+    fn shape(r2: f32, h2: f32, inv_h: f32) -> f32;
+    /// `s(r)` of `∇W = s(r)·(x_i − x_j)` times `c` (the gradient constant, normalised) for a
+    /// fluid pair of the list (`r < h`).
+    fn grad(r: f32, h: f32, inv_h: f32, c: f32) -> f32;
+    /// Factor `s` of the acceleration `s·(x_i − x_b)` a boundary sample of mass `psi` at
+    /// distance `r` gives a particle with `p_i/ρ_i² = pi_rho2` (zero for `r ≥ h`).
+    fn boundary(psi: f32, pi_rho2: f32, r: f32, k: &Kernels, inv_h: f32, c: f32) -> f32;
+}
+
+/// [`Kernel::Wendland`]: Wendland C2 density and gradient, boundary force `−ψ_b p_i/ρ_i² ∇W`.
+struct WendlandForm;
+
+impl Form for WendlandForm {
+    #[inline(always)]
+    fn density_coef(k: &Kernels) -> f32 {
+        k.wendland_coef()
+    }
+    #[inline(always)]
+    fn grad_coef(k: &Kernels) -> f32 {
+        k.wendland_grad_coef()
+    }
+    /// `(1 − q)₊⁴(1 + 4q)` at `q = √r2 / h` (zero from `q = 1` on).
+    #[inline(always)]
+    fn shape(r2: f32, _h2: f32, inv_h: f32) -> f32 {
+        let q = r2.sqrt() * inv_h;
+        let t = (1.0 - q).max(0.0);
+        let t2 = t * t;
+        t2 * t2 * (1.0 + 4.0 * q)
+    }
+    #[inline(always)]
+    fn grad(r: f32, _h: f32, inv_h: f32, c: f32) -> f32 {
+        let q = 1.0 - r * inv_h;
+        c * q * q * q
+    }
+    #[inline(always)]
+    fn boundary(psi: f32, pi_rho2: f32, r: f32, _k: &Kernels, inv_h: f32, c: f32) -> f32 {
+        -psi * pi_rho2 * c * {
+            let q = (1.0 - r * inv_h).max(0.0);
+            q * q * q
+        }
+    }
+}
+
+/// [`Kernel::Muller`]: poly6 density, spiky gradient, boundary samples that mirror the
+/// particle's pressure (`2 p_i/ρ_i²`); the study's solver, operation for operation.
+struct MullerForm;
+
+impl Form for MullerForm {
+    #[inline(always)]
+    fn density_coef(k: &Kernels) -> f32 {
+        k.poly6_coef()
+    }
+    #[inline(always)]
+    fn grad_coef(k: &Kernels) -> f32 {
+        k.spiky_grad_coef()
+    }
+    /// `(h² − r²)₊³`.
+    #[inline(always)]
+    fn shape(r2: f32, h2: f32, _inv_h: f32) -> f32 {
+        let t = (h2 - r2).max(0.0);
+        t * t * t
+    }
+    #[inline(always)]
+    fn grad(r: f32, h: f32, _inv_h: f32, c: f32) -> f32 {
+        let t = h - r;
+        let inv_r = if r > 0.0 { 1.0 / r } else { 0.0 };
+        c * t * t * inv_r
+    }
+    #[inline(always)]
+    fn boundary(psi: f32, pi_rho2: f32, r: f32, k: &Kernels, _inv_h: f32, _c: f32) -> f32 {
+        -psi * (2.0 * pi_rho2) * k.spiky_grad_factor(r)
+    }
 }
 
 /// Appends to `out` the candidates of `rg` within `h2` of `xi` (excluding `self_slot`) and
-/// returns their number and the Wendland sum `Σ (1 − q)₊⁴(1 + 4q)` over all candidates, the
-/// particle itself included.
+/// returns their number and the density sum `Σ F::shape` over all candidates, the particle
+/// itself included.
 #[inline(always)]
-fn scan(
+fn scan<F: Form>(
     out: &mut Vec<u32>,
     x: &[[f32; 2]],
     rg: &NeighbourRanges,
@@ -792,7 +895,7 @@ fn scan(
                 r2[l] = ex * ex + ey * ey;
             }
             for l in 0..LANES {
-                w[l] += wendland_shape(r2[l], inv_h);
+                w[l] += F::shape(r2[l], h2, inv_h);
             }
             for (l, &q) in r2.iter().enumerate() {
                 out[n] = (s + l) as u32;
@@ -803,7 +906,7 @@ fn scan(
         for xj in &x[s..b] {
             let (ex, ey) = (xi[0] - xj[0], xi[1] - xj[1]);
             let r2 = ex * ex + ey * ey;
-            w[0] += wendland_shape(r2, inv_h);
+            w[0] += F::shape(r2, h2, inv_h);
             out[n] = s as u32;
             n += ((r2 < h2) & (s as u32 != self_slot)) as usize;
             s += 1;
@@ -824,7 +927,7 @@ const LANES: usize = 4;
 
 /// As [`scan`] for boundary samples, weighting each by its `psi` (no self to skip).
 #[inline(always)]
-fn scan_weighted(
+fn scan_weighted<F: Form>(
     out: &mut Vec<u32>,
     x: &[[f32; 2]],
     psi: &[f32],
@@ -840,7 +943,7 @@ fn scan_weighted(
         let (a, b) = (a as usize, b as usize);
         for ((s, xj), &ps) in (a..b).zip(&x[a..b]).zip(&psi[a..b]) {
             let r2 = (xi[0] - xj[0]) * (xi[0] - xj[0]) + (xi[1] - xj[1]) * (xi[1] - xj[1]);
-            w += ps * wendland_shape(r2, inv_h);
+            w += ps * F::shape(r2, h2, inv_h);
             out[n] = s as u32;
             n += (r2 < h2) as usize;
         }

@@ -1,0 +1,112 @@
+//! `physics.kernel = "muller"` is the solver the paper study (`isotrack reproduce`) ran with,
+//! bit for bit: the state after N steps hashes to the value the pre-fix solver gave.
+//!
+//! The expected checksums were obtained by running this file's `checksum` on the parent of
+//! the Wendland fix, commit 11e6ea9 (`git worktree add /tmp/old 11e6ea9`, this file's
+//! `checksum` and scenes in a throwaway test there, the scenes without the `kernel` key,
+//! which that solver did not know), in release, on 1 and 2 threads (identical, as every
+//! pass is deterministic). They are FNV-1a over the f32 bit patterns of all positions and
+//! velocities in id order, then the f64 bits of the simulated time.
+
+use isotrack_core::{Kernel, Scene, Simulation};
+
+const DAM_BREAK: &str = include_str!("../../../python/isotrack/scenes/dam_break.toml");
+
+/// A falling block on a pool with two obstacles in it (a triangle and a circle) and a
+/// scripted drag: every boundary kind and the drag take part within 2000 steps.
+const OBSTACLES: &str = r#"
+name = "obstacles"
+spacing = 0.02
+[domain]
+min = [0.0, 0.0]
+max = [1.0, 1.0]
+[[fluid]]
+rect = { min = [0.2, 0.6], max = [0.8, 0.95] }
+[[fluid]]
+rect = { min = [0.0, 0.0], max = [1.0, 0.35] }
+[[obstacle]]
+polygon = [[0.3, 0.3], [0.7, 0.3], [0.5, 0.5]]
+[[obstacle]]
+circle = { center = [0.85, 0.35], radius = 0.08 }
+[[drag]]
+path = [[0.1, 0.2], [0.6, 0.25]]
+start = 0.1
+end = 0.3
+radius = 0.1
+"#;
+
+fn fnv(h: &mut u64, bits: u64) {
+    for k in 0..8 {
+        *h ^= (bits >> (8 * k)) & 0xff;
+        *h = h.wrapping_mul(0x100000001b3);
+    }
+}
+
+/// FNV-1a of the state after `steps` single steps on a pool of `threads` threads.
+fn checksum(text: &str, steps: u64, threads: usize) -> u64 {
+    let scene = Scene::parse(text, None).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let mut sim = Simulation::new(&scene, 0).unwrap();
+        for _ in 0..steps {
+            sim.step().unwrap();
+        }
+        let mut h = 0xcbf29ce484222325u64;
+        for q in sim.x_by_id.iter().chain(&sim.v_by_id) {
+            fnv(&mut h, q[0].to_bits() as u64);
+            fnv(&mut h, q[1].to_bits() as u64);
+        }
+        fnv(&mut h, sim.time.to_bits());
+        h
+    })
+}
+
+/// The scene with `kernel = name` in a `[physics]` table appended (neither scene has one).
+fn with_kernel(text: &str, name: &str) -> String {
+    assert!(!text.contains("[physics]"));
+    format!("{text}\n[physics]\nkernel = \"{name}\"\n")
+}
+
+fn check(text: &str, name: &str, expected: &[(u64, u64)]) {
+    let text = with_kernel(text, "muller");
+    assert_eq!(Scene::parse(&text, None).unwrap().params.kernel, Kernel::Muller);
+    for &(steps, want) in expected {
+        for threads in [1, 2] {
+            let got = checksum(&text, steps, threads);
+            assert_eq!(
+                got, want,
+                "{name}, {steps} steps, {threads} threads: {got:#018x}, the pre-fix solver gave {want:#018x}"
+            );
+        }
+    }
+}
+
+#[test]
+fn muller_kernel_reproduces_the_pre_fix_solver_on_dam_break() {
+    // 11e6ea9, dam_break.toml (1440 particles): t = 0.037248 s after 200 steps, 0.355891 s
+    // after 2000.
+    check(
+        DAM_BREAK,
+        "dam_break",
+        &[(200, 0x981497471dad7ba4), (2000, 0xb494920ecb7ef3dc)],
+    );
+}
+
+#[test]
+fn muller_kernel_reproduces_the_pre_fix_solver_with_obstacles_and_a_drag() {
+    // 11e6ea9, OBSTACLES (1305 particles): t = 0.037472 s after 200 steps, 0.352380 s after
+    // 2000.
+    check(
+        OBSTACLES,
+        "obstacles",
+        &[(200, 0x4143d586bbcdb5ec), (2000, 0xceda5038bf43b3b2)],
+    );
+}
+
+#[test]
+fn wendland_is_the_default_and_differs_from_muller() {
+    let default = checksum(DAM_BREAK, 200, 1);
+    assert_eq!(checksum(&with_kernel(DAM_BREAK, "wendland"), 200, 1), default);
+    assert_eq!(checksum(&with_kernel(DAM_BREAK, "wendland"), 200, 2), default);
+    assert_ne!(checksum(&with_kernel(DAM_BREAK, "muller"), 200, 1), default);
+}
