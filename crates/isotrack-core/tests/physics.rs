@@ -126,6 +126,45 @@ fn pool_released_at_rest_settles_at_d_0_01() {
     pool_settles(0.01);
 }
 
+/// Why the default kernel changed: with `kernel = "muller"` (the paper's poly6 density,
+/// spiky gradient and mirrored boundary pressure, kept to reproduce the study) the pressure
+/// force is not the gradient of an energy and the same pool never comes to rest: its mean
+/// speed over 4–5 s stays above 2 % of `√(gH)` (measured: 5.9 % here, 4.3 % at d = 0.01),
+/// against at most 0.5 % with the default.
+#[test]
+fn pool_does_not_settle_with_the_muller_kernel() {
+    let (spacing, depth) = (0.02, 0.3);
+    let text = tank(spacing, depth).replace("[domain]", "[physics]\nkernel = \"muller\"\n[domain]");
+    let scene = Scene::parse(&text, None).unwrap();
+    assert_eq!(scene.params.kernel, isotrack_core::Kernel::Muller);
+    let mut sim = Simulation::new(&scene, 0).unwrap();
+    let n = sim.len();
+    let u = (9.81 * depth).sqrt();
+    let (mut sum, mut frames) = (0.0, 0usize);
+    for f in 0..300 {
+        sim.step_frame().unwrap();
+        if f >= 240 {
+            sum += sim
+                .v_by_id
+                .iter()
+                .map(|v| ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt())
+                .sum::<f64>()
+                / n as f64;
+            frames += 1;
+        }
+    }
+    let mean_speed = sum / frames as f64 / u;
+    println!(
+        "muller, d = {spacing}: mean speed over 4-5 s {:.3} % of sqrt(gH)",
+        100.0 * mean_speed
+    );
+    assert!(
+        mean_speed > 0.02,
+        "the muller pool settled ({:.3} % of sqrt(gH)): has the study's solver changed?",
+        100.0 * mean_speed
+    );
+}
+
 #[test]
 fn momentum_is_conserved_without_gravity_and_walls() {
     let text = r#"

@@ -2,7 +2,8 @@
 //! second, the highest particle above the still surface (in d), density errors, the speed
 //! ratio of particles within 2 d of the walls to the interior and dp/dz / (rho0 g).
 //! `P_SPACING=0.01 P_W=0.6 P_DH=0.6 P_DEPTH=0.3 P_T=5 cargo test --release -p isotrack-core
-//! --test rest_probe -- --ignored --nocapture` (optional `P_VISC` sets the viscosity).
+//! --test rest_probe -- --ignored --nocapture` (optional `P_VISC` sets the viscosity,
+//! `P_KERNEL` the kernel, `wendland` or `muller`).
 use isotrack_core::{Scene, Simulation};
 
 fn envf(k: &str, d: f64) -> f64 {
@@ -17,11 +18,13 @@ fn probe() {
     let dh = envf("P_DH", 0.6);
     let depth = envf("P_DEPTH", 0.3);
     let t_end = envf("P_T", 5.0);
-    let visc = std::env::var("P_VISC").ok();
-    let phys = match visc {
-        Some(v) => format!("[physics]\nviscosity = {v}\n"),
-        None => String::new(),
-    };
+    let mut phys = String::from("[physics]\n");
+    if let Ok(v) = std::env::var("P_VISC") {
+        phys += &format!("viscosity = {v}\n");
+    }
+    if let Ok(k) = std::env::var("P_KERNEL") {
+        phys += &format!("kernel = \"{k}\"\n");
+    }
     let text = format!(
         "name = \"tank\"\nspacing = {d}\n{phys}[domain]\nmin = [0.0, 0.0]\nmax = [{w}, {dh}]\n[[fluid]]\nrect = {{ min = [0.0, 0.0], max = [{w}, {depth}] }}\n"
     );
