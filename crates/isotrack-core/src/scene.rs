@@ -493,9 +493,13 @@ impl Scene {
 }
 
 /// Default dynamic viscosity as a fraction of `ρ0·h·c`: `μ = α ρ0 h c / 8` with Monaghan's
-/// artificial-viscosity `α = 0.1`. The weakly compressible solver needs this much damping of
-/// its acoustic noise: with `α = 0.02` the hydrostatic tank boils (speeds of metres per
-/// second, measured), with `α = 0.1` it settles.
+/// artificial-viscosity `α = 0.1`. It was chosen with the Müller kernels (`kernel =
+/// "muller"`), whose pressure force makes energy: there `α = 0.02` boils a resting pool
+/// (0.6 m tank, 0.3 m deep, d = 0.01: mean speed 62 % of `√(gH)` over 4–5 s, particles at
+/// 6 m/s) and `α = 0.1` holds it at 4.3 %. With the default Wendland kernels the damping is
+/// no longer needed for stability: the same pool keeps 0.39 % at `α = 0.02` and 0.21 % at
+/// `α = 0.1` (measured, `tests/rest_probe.rs`); 0.1 stays the default, for the faster
+/// settling and because the study ran with it.
 pub const DEFAULT_VISCOSITY_FACTOR: f64 = 0.1 / 8.0;
 
 /// Default support radius in units of d. At `h = 2.8 d` a lattice particle has 20 neighbours
