@@ -13,7 +13,7 @@ import numpy as np
 
 from . import _core
 from ._arrays import float_array, grid_args, length, positions_array
-from .scenes import builtin_names, scene_text
+from .scenes import builtin_names, scene_text, with_kernel
 
 __version__ = _core.__version__
 FEATURES = ("x", "y", "p", "rho", "N")
@@ -120,13 +120,15 @@ class Simulation(_core.Simulation):
     """
 
     @classmethod
-    def from_scene(cls, scene: str | Path, spacing: float | None = None, seed: int = 0) -> Simulation:
-        """A simulation of a built-in scene name or a TOML path; `spacing` (m) overrides d."""
+    def from_scene(cls, scene: str | Path, spacing: float | None = None, seed: int = 0,
+                   kernel: str | None = None) -> Simulation:
+        """A simulation of a built-in scene name or a TOML path; `spacing` (m) overrides d,
+        `kernel` the scene's `[physics] kernel` ("wendland", the default, or "muller")."""
         if spacing is not None:
             spacing = length(spacing, "spacing")
         if int(seed) < 0:
             raise ValueError(f"seed must be non-negative, got {seed}")
-        return cls(scene_text(scene), spacing, int(seed))
+        return cls(with_kernel(scene_text(scene), kernel), spacing, int(seed))
 
     @classmethod
     def from_state(cls, scene: str | Path, positions, velocities, spacing: float | None = None

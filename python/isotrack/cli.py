@@ -101,7 +101,7 @@ def cmd_simulate(args) -> int:
     try:
         out = simulate_to_h5(
             args.scene, args.out, frames=args.frames, spacing=args.spacing, seed=args.seed,
-            force=args.force, resume=args.resume, progress=not args.quiet,
+            force=args.force, resume=args.resume, progress=not args.quiet, kernel=args.kernel,
         )
     except Interrupted as e:
         print(f"isotrack: {e}", file=sys.stderr)
@@ -251,6 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output .h5 file")
     p.add_argument("--spacing", type=_positive_float, default=None,
                    help="particle spacing d in metres (overrides the scene's resolution)")
+    p.add_argument("--kernel", choices=["wendland", "muller"], default=None,
+                   help="override the scene's [physics] kernel (default: the scene's, wendland)")
     p.add_argument("--seed", type=_nonneg_int, default=0, help="random seed (jitter)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")

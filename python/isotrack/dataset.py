@@ -116,7 +116,9 @@ def _read_sim(path: Path) -> dict[str, Any]:
         if N == 0:
             raise ValueError(f"simulation file {path} has zero particles")
         d = float(np.asarray(fh.attrs["d"]).item()) if "d" in fh.attrs else None
-        return {"scene": _attr_str(fh.attrs["scene"]), "frames": fc, "n": N, "d": d}
+        kernel = _attr_str(fh.attrs["kernel"]) if "kernel" in fh.attrs else "muller"
+        return {"scene": _attr_str(fh.attrs["scene"]), "frames": fc, "n": N, "d": d,
+                "kernel": kernel}
 
 
 def _split_blocks(
@@ -236,6 +238,8 @@ def build_dataset(
             attrs["frames"] = json.dumps([info["frames"] for info in infos])
             attrs["particles"] = json.dumps([info["n"] for info in infos])
             attrs["d"] = json.dumps([info["d"] for info in infos])
+            # The solver's kernel per source file (files from before it was recorded: muller).
+            attrs["kernels"] = json.dumps([info["kernel"] for info in infos])
             attrs["split"] = split
             attrs["seed"] = int(seed)
             attrs["val_fraction"] = float(val_fraction)

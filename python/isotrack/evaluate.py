@@ -162,20 +162,33 @@ def fit_baselines(runs, d: float, max_frames=12, frame_span=600) -> list[Predict
     return [const, exact]
 
 
-def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: int = 0) -> Path:
-    """The simulation file of a scene, simulated (or resumed) when missing or incomplete."""
+def run_kernel(f) -> str:
+    """The kernel a run file was simulated with (files written before the kernel was
+    recorded came from the solver that is now `kernel = "muller"`)."""
+    k = f.attrs.get("kernel", "muller")
+    return k.decode() if isinstance(k, bytes) else str(k)
+
+
+def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: int = 0,
+               kernel: str | None = None) -> Path:
+    """The simulation file of a scene, simulated (or resumed) when missing or incomplete;
+    re-simulated when it was made with another kernel than `kernel` (when given)."""
     runs_dir.mkdir(parents=True, exist_ok=True)
     path = runs_dir / f"{Path(scene).stem}.h5"
     if path.exists():
+        force = False
         try:
             with open_run(path) as f:
-                if int(f.attrs["frames_completed"]) >= frames and int(f.attrs["frames"]) == frames:
+                force = kernel is not None and run_kernel(f) != kernel
+                if not force and int(f.attrs["frames_completed"]) >= frames and int(
+                        f.attrs["frames"]) == frames:
                     return path
         except ValueError:
             pass
-        simulate_to_h5(scene, path, frames=frames, seed=seed, resume=True, progress=progress)
+        simulate_to_h5(scene, path, frames=frames, seed=seed, resume=not force, force=force,
+                       progress=progress, kernel=kernel)
         return path
-    return simulate_to_h5(scene, path, frames=frames, seed=seed, progress=progress)
+    return simulate_to_h5(scene, path, frames=frames, seed=seed, progress=progress, kernel=kernel)
 
 
 def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: int,

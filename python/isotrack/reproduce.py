@@ -53,11 +53,14 @@ class Preset:
 PRESETS = {
     # The full study: the paper's 3900-frame training scene; about 80 minutes on an idle
     # 2-core machine. The LSTM (hidden 1000, ~5000x the proposed model's work per sample)
-    # trains on 150k windows for 20 epochs (~17 min) and its rollout dominates evaluation.
-    # Seeds 1 and 2 at a quarter of the epochs (LSTM: 3 epochs on 50k windows), ~20 min more.
-    "full": Preset(3900, 600, 200, 100, 1000, 20, 1_500_000, 150_000, (1500, 10_000, 100_000),
-                   seed_epochs=50, seed_ablation_epochs=25, seed_lstm_epochs=3,
-                   seed_lstm_max_samples=50_000),
+    # trains on 150k windows for 5 epochs (~6 min; for time: the earlier 20-epoch run took
+    # 25 min and was still improving, teacher-forced validation loss 0.18 at epoch 5 and 0.08
+    # at 20) and its rollout dominates evaluation.
+    # Seeds 1 and 2 at a tenth of the epochs (MLPs 20, ablation 10; the LSTM 1 epoch on 20k
+    # windows): about 15 minutes more on two cores.
+    "full": Preset(3900, 600, 200, 100, 1000, 5, 1_500_000, 150_000, (1500, 10_000, 100_000),
+                   seed_epochs=20, seed_ablation_epochs=10, seed_lstm_epochs=1,
+                   seed_lstm_max_samples=20_000),
     # Same pipeline at reduced scale: under 15 minutes.
     "quick": Preset(400, 150, 20, 10, 64, 3, 200_000, 30_000, (1500, 10_000)),
     # For the test suite: seconds.
@@ -66,6 +69,9 @@ PRESETS = {
 }
 
 ARCHS = ("linear", "one_layer", "proposed", "deep", "lstm")
+#: The study reproduces the paper with its Müller kernels (bit-identical to the solver the
+#: study was first run on), not the default Wendland kernels that settle at rest.
+STUDY_KERNEL = "muller"
 
 
 #: The paper's Table 2, validation loss per excluded feature (as the issue transcribes it).
@@ -123,8 +129,9 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
             print(f"== {name}")
 
     step("simulate")
-    train_run = ensure_run("train", runs, P.train_frames, progress)
-    test_runs = {s: ensure_run(s, runs, P.test_frames, progress) for s in TEST_SCENES}
+    train_run = ensure_run("train", runs, P.train_frames, progress, kernel=STUDY_KERNEL)
+    test_runs = {s: ensure_run(s, runs, P.test_frames, progress, kernel=STUDY_KERNEL)
+                 for s in TEST_SCENES}
 
     step("dataset")
     data = out / "data" / "train.h5"
@@ -139,12 +146,13 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
     if not _done(feat_dir / "correlation.csv"):
         feature_study(data, feat_dir, max_rows=2_000_000)
 
-    step("train")
     d = float(_attr(train_run, "d"))
     summaries: dict[str, dict] = {}  # seed 0, for the model table
     seed_summaries: dict[str, list[dict]] = {}  # every seed
     seed_models: dict[int, dict[str, Path]] = {}
-    for seed in range(P.seeds):
+    abl_dir = out / "ablation"
+
+    def train_seed(seed: int) -> None:
         b = budget(P, seed)
         mdir = models_dir if seed == 0 else models_dir / f"seed{seed}"
         mdir.mkdir(exist_ok=True)
@@ -165,16 +173,22 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
             if seed == 0:
                 summaries[arch] = row
             seed_summaries.setdefault(arch, []).append(row)
-    base_preds = ensure_baselines(models_dir / "baselines", [train_run], d, P.offset_frames)
 
-    step("ablation")
-    abl_dir = out / "ablation"
-    for seed in range(P.seeds):
+    def ablate_seed(seed: int) -> None:
         adir = abl_dir if seed == 0 else abl_dir / f"seed{seed}"
         if not _done(adir / "ablation.md"):
             ablation(data, adir, epochs=budget(P, seed)["ablation_epochs"], lr=P.lr,
                      device=device, progress=progress, max_samples=P.max_samples, resume=True,
                      seed=seed)
+
+    # Seed 0 first, through to a complete report; the other seeds after it, so that an
+    # interrupted study still has its main result.
+    step("train")
+    train_seed(0)
+    base_preds = ensure_baselines(models_dir / "baselines", [train_run], d, P.offset_frames)
+
+    step("ablation")
+    ablate_seed(0)
 
     step("evaluate")
     eval_dir = out / "evaluation"
@@ -190,6 +204,18 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
         eval_dir.mkdir(exist_ok=True)
         write_summary(eval_dir, rows)
         (eval_dir / "summary.json").write_text(json.dumps(rows, indent=1))
+
+    step("timings")
+    timing_path = out / "timings.json"
+    if not _done(timing_path):
+        t = timings(models_dir, P.timing_sizes)
+        timing_path.write_text(json.dumps(t, indent=1))
+    write_report(out, summaries, info, seed_summaries)
+
+    step("seeds")
+    for seed in range(1, P.seeds):
+        train_seed(seed)
+        ablate_seed(seed)
     seeds_path = eval_dir / "seeds.json"
     if not _done(seeds_path):
         seed_rows = []
@@ -203,12 +229,6 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
                 for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
                     seed_rows.append({"seed": seed, **r})
         _atomic_text(seeds_path, json.dumps(seed_rows, indent=1))
-
-    step("timings")
-    timing_path = out / "timings.json"
-    if not _done(timing_path):
-        t = timings(models_dir, P.timing_sizes)
-        timing_path.write_text(json.dumps(t, indent=1))
 
     step("report")
     log["finished"] = time.time()

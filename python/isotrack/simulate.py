@@ -63,14 +63,16 @@ def simulate_to_h5(
     force: bool = False,
     resume: bool = False,
     progress: bool = True,
+    kernel: str | None = None,
 ) -> Path:
-    """Simulate `scene` for `frames` frames (frame 0 is the initial state) into `out`.
+    """Simulate `scene` for `frames` frames (frame 0 is the initial state) into `out`;
+    `kernel` overrides the scene's `[physics] kernel`.
 
     Returns the output path. Raises `Interrupted` after a clean stop on SIGINT/SIGTERM.
     """
     out = Path(out)
     _check_writable(out, force, resume)
-    sim = Simulation.from_scene(scene, spacing=spacing, seed=seed)
+    sim = Simulation.from_scene(scene, spacing=spacing, seed=seed, kernel=kernel)
     F = int(frames if frames is not None else sim.scene_frames)
     if F < 1:
         raise ValueError(f"frames must be at least 1, got {F}")
@@ -149,6 +151,7 @@ def _create_layout(f: h5py.File, sim: Simulation, F: int, seed: int) -> None:
         a[key] = p[key]
     a["dt"] = 0.0  # mean time step, filled in as frames complete
     a["domain"] = np.asarray(p["domain"], dtype=np.float64)
+    a["kernel"] = p["kernel"]
     a["obstacles"] = json.dumps([o.tolist() for o in sim.obstacles])
     a["frames"] = F
     a["frames_completed"] = 0

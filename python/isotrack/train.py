@@ -411,6 +411,7 @@ def train(
         "dataset": str(data_path),
         "dataset_scenes": info.get("scenes"),
         "dataset_split": info.get("split"),
+        "dataset_kernels": info.get("kernels"),
         "n_train": int(Zt.shape[0]),
         "n_val": int(Zv.shape[0]),
         "seed": int(seed),

@@ -10,6 +10,31 @@ TEST_SCENES = ("pool_mouse", "dam_break", "falling_water", "bunny", "double_dam_
 TRAIN_SCENES = ("train",)
 
 
+#: The kernels of `[physics] kernel` (crates/isotrack-core/src/scene.rs): "wendland", the
+#: default, settles at rest; "muller" is the paper's, kept bit-identical for the study.
+KERNELS = ("wendland", "muller")
+
+
+def with_kernel(text: str, kernel: str | None) -> str:
+    """The scene text with `[physics] kernel` set to `kernel` (None: unchanged)."""
+    if kernel is None:
+        return text
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose from {', '.join(KERNELS)}")
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if line.split("#")[0].strip() == "[physics]":
+            j = i + 1
+            while j < len(lines) and not lines[j].lstrip().startswith("["):
+                if lines[j].split("=")[0].strip() == "kernel":
+                    del lines[j]
+                    continue
+                j += 1
+            lines.insert(i + 1, f'kernel = "{kernel}"')
+            return "\n".join(lines) + "\n"
+    return text.rstrip("\n") + f'\n\n[physics]\nkernel = "{kernel}"\n'
+
+
 def builtin_names() -> list[str]:
     """Names of the built-in scenes, sorted."""
     return sorted(p.stem for p in SCENE_DIR.glob("*.toml"))
