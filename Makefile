@@ -25,7 +25,7 @@ build: $(VENV)/.deps ## build the Rust extension into the venv (release, increme
 	$(VENV)/bin/maturin develop --release -q --skip-install
 
 demo: setup ## simulate every built-in scene and write pictures to demo/
-	$(PY) -m isotrack.demo --out demo
+	$(VENV)/bin/isotrack demo --out demo
 
 test: setup test-rust test-py ## run all tests (Rust and Python)
 

@@ -2,7 +2,7 @@
 with a live mouse drag swept back and forth through the fluid at the speed cap.
 
 Checks, per scene: no NaN or inf anywhere, no particle outside the domain, the mean density
-error |rho/rho0 - 1| of interior particles (N >= 18 neighbours, a full lattice has 20)
+error |rho/rho0 - 1| of interior particles (N >= 18 neighbors, a full lattice has 20)
 below 5 % at every sample after the warm-up, and resident memory flat (VmRSS growth below
 5 % between the end of the warm-up and the end of the run). The warm-up (default 2000
 steps, about 0.12 s simulated at 10x) is excluded because a jittered start (the `train`
@@ -26,7 +26,7 @@ import time
 import isotrack
 import numpy as np
 
-INTERIOR_NEIGHBOURS = 18
+INTERIOR_NEIGHBORS = 18
 DENSITY_LIMIT = 0.05
 RSS_LIMIT = 0.05
 
@@ -92,7 +92,7 @@ def soak(scene: str, steps: int, factor: float, samples: int, warmup: int, seed:
             bad = sum(int(np.count_nonzero(~np.isfinite(a))) for a in arrays)
             out = int(np.count_nonzero((pos[:, 0] < x0) | (pos[:, 0] > x1)
                                        | (pos[:, 1] < y0) | (pos[:, 1] > y1)))
-            interior = sim.neighbors >= INTERIOR_NEIGHBOURS
+            interior = sim.neighbors >= INTERIOR_NEIGHBORS
             rel = np.abs(sim.density[interior] / p["rho0"] - 1.0)
             err = float(np.mean(rel)) if rel.size else 0.0
             key = "density_err" if k >= warmup else "startup_err"

@@ -54,7 +54,7 @@ def test_narrowband_isolines_equal_full_grid(scene):
 
 
 def test_tiled_band_work_grows_with_the_surface_not_the_area():
-    # On the initial lattice of a dam-break column (N = 20 inside) the neighbour gate marks
+    # On the initial lattice of a dam-break column (N = 20 inside) the neighbor gate marks
     # only the column's rim; grid nodes grow like N, the rim like √N.
     work = []
     for n in (10_000, 160_000):
@@ -82,7 +82,7 @@ def test_band_is_a_small_fraction_of_the_grid_at_larger_sizes():
         p = sim.params
         origin, dx, shape = isotrack.Tracker(p).grid
         pos = np.array(sim.positions, dtype=np.float64)
-        # The φ gate (ground-truth φ standing in for φ̂). The neighbour-count gate is not
+        # The φ gate (ground-truth φ standing in for φ̂). The neighbor-count gate is not
         # used here: on the initial lattice every interior particle has N = 20 < 22.
         phi = isotrack.zhu_bridson_particles(pos, p["radius"], p["R"])
         near = surface_gate("phi", phi=phi, neighbors=sim.neighbors, d=p["d"])

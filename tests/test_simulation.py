@@ -41,7 +41,7 @@ def test_step_n_equals_n_single_steps():
     assert a.steps == 7
 
 
-def test_interior_particles_have_the_papers_15_to_20_neighbours():
+def test_interior_particles_have_the_papers_15_to_20_neighbors():
     sim = isotrack.Simulation.from_scene("dam_break")
     n = sim.neighbors
     assert 15 <= np.median(n) <= 20

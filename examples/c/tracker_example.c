@@ -5,7 +5,7 @@
  *
  * FRAME.bin as for isotrack_example.c (examples/c/make_frame.py writes it); the frame's
  * float32 features x, y, p, rho, N give the particles' positions, pressure, density and
- * neighbour counts, as a simulation holds them. RADIUS is the particle radius (metres).
+ * neighbor counts, as a simulation holds them. RADIUS is the particle radius (metres).
  *
  * Output (text; float64 values with %.17g, which round-trips):
  *   version <isotrack version>

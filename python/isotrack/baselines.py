@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import FEATURES, Model, _core
+from .atomic import atomic_write_bytes
 from .modelfile import model_bytes
 
 #: The names the baseline rows carry in every table.
@@ -34,11 +35,7 @@ class ConstantModel(Model):
 
     def save(self, path: str | Path) -> Path:
         """Write the model file (readable by `load_model`, the viewer and the C ABI)."""
-        from .modelfile import _atomic_write_bytes
-
-        p = Path(path)
-        _atomic_write_bytes(p, self._bytes)
-        return p
+        return atomic_write_bytes(path, self._bytes)
 
     def __repr__(self) -> str:
         return f"ConstantModel(value={self.value!r}, offset_c={self.offset_c!r}, features={self.features})"

@@ -9,7 +9,7 @@ worker subprocess: rayon's global pool size is fixed per process by ``RAYON_NUM_
 and an idle pool of one engine spinning beside another would distort both); ``reconstruction`` (learned M on the grid and
 marching squares); ``frame`` (one displayed frame: the simulation steps of one frame plus
 the ground-truth vs the learned isolines); ``narrowband`` (full grid vs narrow band gated by
-learned φ̂, neighbour count, density: band size, time, isoline Hausdorff distance);
+learned φ̂, neighbor count, density: band size, time, isoline Hausdorff distance);
 ``model_load`` (file → first prediction: proposed native vs LSTM in torch vs ONNX Runtime).
 
 Times are medians over ``--repeats`` samples; a sample repeats a call until it lasts a few
@@ -19,7 +19,6 @@ milliseconds. Without ``--model`` a proposed model is fitted for a few seconds o
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import multiprocessing
@@ -34,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write_text
 from .metrics import isoline_distance
 from .tracker import Tracker
 
@@ -592,7 +592,7 @@ def run_bench(sizes=DEFAULT_SIZES, repeats: int = 5, quick: bool = False, model=
         res["elapsed_s"] = time.perf_counter() - t0
     res["targets"] = targets(res)
     if out is not None:
-        Path(out).write_text(json.dumps(res, indent=1, allow_nan=True))
+        atomic_write_text(out, json.dumps(res, indent=1, allow_nan=True))
     return res
 
 
@@ -731,14 +731,14 @@ def cmd_bench(args) -> int:
 
 def register(subparsers) -> None:
     """Add `isotrack bench` to the CLI (cli.py's `_EXTRA`)."""
-    from .cli import _int_list, _positive_int
+    from .cliargs import int_list, positive_int
 
     p = subparsers.add_parser("bench", help="benchmark every hot path beside its baseline")
-    p.add_argument("--sizes", type=_int_list, default=None,
+    p.add_argument("--sizes", type=int_list, default=None,
                    help="particle counts / batch sizes (default 1500,10000,100000,1000000; "
                         "--quick: 300,1500)")
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
-    p.add_argument("--repeats", type=_positive_int, default=5, help="samples per median")
+    p.add_argument("--repeats", type=positive_int, default=5, help="samples per median")
     p.add_argument("--quick", action="store_true", help="tiny sizes, one repeat (for tests)")
     p.add_argument("--model", type=Path, default=None,
                    help="proposed model file (default: a few-second fit on the train scene)")
@@ -752,10 +752,9 @@ def _main(argv: list[str]) -> int:
     if argv[:1] == ["--contour-worker"]:
         print(json.dumps(_contour_worker(json.loads(argv[1]))))
         return 0
-    ap = argparse.ArgumentParser(prog="python -m isotrack.bench")
-    sub = ap.add_subparsers(dest="command", required=True)
-    register(sub)
-    return ap.parse_args(["bench", *argv]).func(ap.parse_args(["bench", *argv]))
+    from .cli import main  # `python -m isotrack.bench ARGS` is `isotrack bench ARGS`
+
+    return main(["bench", *argv])
 
 
 if __name__ == "__main__":

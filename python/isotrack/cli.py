@@ -4,83 +4,20 @@ errors print one line `isotrack: error: ...` and exit non-zero, without a traceb
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
+from .cliargs import (  # noqa: E402
+    CliError,
+    Parser,
+    int_list,
+    nonneg_int,
+    path_list,
+    positive_float,
+    positive_int,
+    str_list,
+)
 from .tracker import DX_FACTOR
-
-
-class CliError(Exception):
-    """A user-facing error with a one-line message."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with the CLI's error format: one line `isotrack: error: ...`, exit 2 (the
-    usage text stays available through --help)."""
-
-    def error(self, message: str):
-        sub = self.prog.removeprefix("isotrack").strip()
-        where = f"{sub}: " if sub else ""
-        hint = f" (see isotrack {sub + ' ' if sub else ''}--help)"
-        self.exit(2, f"isotrack: error: {where}{message}{hint}\n")
-
-
-def _int_at_least(lo: int, what: str):
-    """An argparse type: an integer >= lo, with the CLI's one-line error."""
-
-    def parse(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            v = lo - 1
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"expected a {what} integer, got {s!r}")
-        return v
-
-    return parse
-
-
-_positive_int = _int_at_least(1, "positive")
-_nonneg_int = _int_at_least(0, "non-negative")
-
-
-def _positive_float(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {s!r}") from None
-    if not (v > 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {s!r}")
-    return v
-
-
-def _int_list(s: str) -> list[int]:
-    try:
-        v = [int(x) for x in s.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {s!r}") from None
-    if not v or any(x < 0 for x in v):
-        raise argparse.ArgumentTypeError(f"expected comma-separated non-negative integers, got {s!r}")
-    return v
-
-
-def _path_list(s: str) -> list[Path]:
-    paths = [Path(p) for p in _str_list(s)]
-    missing = [str(p) for p in paths if not p.is_file()]
-    if missing:
-        raise argparse.ArgumentTypeError(f"file(s) not found: {', '.join(missing)}")
-    return paths
-
-
-def _str_list(s: str) -> list[str]:
-    v = [x.strip() for x in s.split(",") if x.strip()]
-    if not v:
-        raise argparse.ArgumentTypeError("expected a comma-separated list")
-    return v
-
-
-# --- commands ---------------------------------------------------------------------------
 
 
 def cmd_scenes(args) -> int:
@@ -234,7 +171,7 @@ def cmd_reproduce(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    ap = _Parser(
+    ap = Parser(
         prog="isotrack",
         description="Real-time isoline tracking for particle-based fluids (SPH + learned level set).",
     )
@@ -246,14 +183,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="simulate a scene and write every frame to HDF5")
     p.add_argument("scene", help="built-in scene name or path to a scene TOML file")
-    p.add_argument("--frames", type=_positive_int, default=None,
+    p.add_argument("--frames", type=positive_int, default=None,
                    help="frames to write, frame 0 being the initial state (default: the scene's)")
     p.add_argument("--out", type=Path, required=True, help="output .h5 file")
-    p.add_argument("--spacing", type=_positive_float, default=None,
+    p.add_argument("--spacing", type=positive_float, default=None,
                    help="particle spacing d in metres (overrides the scene's resolution)")
     p.add_argument("--kernel", choices=["wendland", "muller"], default=None,
                    help="override the scene's [physics] kernel (default: the scene's, wendland)")
-    p.add_argument("--seed", type=_nonneg_int, default=0, help="random seed (jitter)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed (jitter)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -261,10 +198,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("render", help="draw frames of a run: particles by φ and the ZB isoline")
     p.add_argument("run", type=Path, help="simulation .h5 file")
-    p.add_argument("--frames", type=_int_list, default=None, help="frame indices, e.g. 0,100,200")
+    p.add_argument("--frames", type=int_list, default=None, help="frame indices, e.g. 0,100,200")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--animate", action="store_true", help="also write an animated GIF of the run")
-    p.add_argument("--dx", type=_positive_float, default=DX_FACTOR,
+    p.add_argument("--dx", type=positive_float, default=DX_FACTOR,
                    help=f"grid spacing for the isoline in units of d (default {DX_FACTOR}; "
                         "0.25 is the reference grid)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -277,14 +214,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_export_vtk)
 
     p = sub.add_parser("dataset", help="build the per-particle dataset (x, y, p, rho, N -> phi)")
-    p.add_argument("--scenes", type=_str_list, default=["train"], help="training scenes")
+    p.add_argument("--scenes", type=str_list, default=["train"], help="training scenes")
     p.add_argument("--out", type=Path, required=True, help="output dataset .h5")
-    p.add_argument("--frames", type=_positive_int, default=None, help="frames per scene")
+    p.add_argument("--frames", type=positive_int, default=None, help="frames per scene")
     p.add_argument("--split", choices=["blocks", "random"], default="blocks",
                    help="validation split: contiguous frame blocks (default) or per sample")
     p.add_argument("--val-fraction", type=float, default=0.3)
-    p.add_argument("--block-frames", type=_positive_int, default=50)
-    p.add_argument("--seed", type=_nonneg_int, default=0)
+    p.add_argument("--block-frames", type=positive_int, default=50)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--runs-dir", type=Path, default=None,
                    help="where the simulation files go (default: OUT's folder/runs)")
     p.add_argument("--quiet", action="store_true")
@@ -293,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("features", help="feature correlation heat map and statistics")
     p.add_argument("dataset", type=Path)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--max-rows", type=_positive_int, default=2_000_000)
+    p.add_argument("--max-rows", type=positive_int, default=2_000_000)
     p.set_defaults(func=cmd_features)
 
     p = sub.add_parser("train", help="train a model and write its model file")
@@ -301,15 +238,15 @@ def build_parser() -> argparse.ArgumentParser:
                    default="proposed")
     p.add_argument("--data", type=Path, required=True, help="dataset .h5")
     p.add_argument("--out", type=Path, required=True, help="model .safetensors")
-    p.add_argument("--epochs", type=_positive_int, default=200)
-    p.add_argument("--lr", type=_positive_float, default=1e-4)
-    p.add_argument("--batch-size", type=_positive_int, default=4096)
-    p.add_argument("--patience", type=_positive_int, default=20)
-    p.add_argument("--features", type=_str_list, default=None, help="e.g. x,y,p,rho,N")
+    p.add_argument("--epochs", type=positive_int, default=200)
+    p.add_argument("--lr", type=positive_float, default=1e-4)
+    p.add_argument("--batch-size", type=positive_int, default=4096)
+    p.add_argument("--patience", type=positive_int, default=20)
+    p.add_argument("--features", type=str_list, default=None, help="e.g. x,y,p,rho,N")
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu, cuda")
-    p.add_argument("--seed", type=_nonneg_int, default=0)
-    p.add_argument("--hidden-size", type=_positive_int, default=1000, help="LSTM hidden size")
-    p.add_argument("--max-samples", type=_positive_int, default=None)
+    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--hidden-size", type=positive_int, default=1000, help="LSTM hidden size")
+    p.add_argument("--max-samples", type=positive_int, default=None)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     p.add_argument("--no-offset", action="store_true", help="skip fitting the offset c")
     p.add_argument("--quiet", action="store_true")
@@ -318,9 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("ablation", help="retrain the proposed model without each feature")
     p.add_argument("--data", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--epochs", type=_positive_int, default=200)
-    p.add_argument("--lr", type=_positive_float, default=1e-4)
-    p.add_argument("--max-samples", type=_positive_int, default=None)
+    p.add_argument("--epochs", type=positive_int, default=200)
+    p.add_argument("--lr", type=positive_float, default=1e-4)
+    p.add_argument("--max-samples", type=positive_int, default=None)
     p.add_argument("--device", default="auto")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--quiet", action="store_true")
@@ -330,18 +267,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", type=Path, help="model .safetensors")
     p.add_argument("--format", default="onnx")
     p.add_argument("--out", type=Path, default=None)
-    p.add_argument("--opset", type=_positive_int, default=15)
+    p.add_argument("--opset", type=positive_int, default=15)
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("evaluate", help="learned vs ground-truth isolines on test scenes")
     p.add_argument("--models", type=Path, required=True, help="directory of model files")
-    p.add_argument("--scenes", type=_str_list,
+    p.add_argument("--scenes", type=str_list,
                    default=["pool_mouse", "dam_break", "falling_water", "bunny",
                             "double_dam_break"])
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--frames", type=_positive_int, default=600)
+    p.add_argument("--frames", type=positive_int, default=600)
     p.add_argument("--runs-dir", type=Path, default=None)
-    p.add_argument("--train-runs", type=_path_list, default=None,
+    p.add_argument("--train-runs", type=path_list, default=None,
                    help="training simulation files to fit the constant and exact baselines on "
                         "(default: those of the models' dataset)")
     p.add_argument("--no-baselines", action="store_true",
@@ -365,22 +302,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Commands registered by other modules (`register(subparsers)` functions).
 from .bench import register as _register_bench  # noqa: E402
+from .demo import register as _register_demo  # noqa: E402
+from .viewer.measure import register as _register_measure  # noqa: E402
 from .viewer.server import register as _register_view  # noqa: E402
 
-_EXTRA: list = [_register_view, _register_bench]
-
-
-def _terminate(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
+_EXTRA: list = [_register_view, _register_measure, _register_bench, _register_demo]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
-    # SIGTERM unwinds like Ctrl-C, so temporary files are removed on the way out.
-    signal.signal(signal.SIGTERM, _terminate)
+    from .atomic import stop_on_signals
+
     try:
-        return int(args.func(args) or 0)
+        with stop_on_signals():  # SIGTERM unwinds like Ctrl-C: temporary files are removed
+            return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("isotrack: interrupted", file=sys.stderr)
         return 130

@@ -22,7 +22,7 @@ Splits:
   ``block_frames`` frames; the blocks of all files are shuffled (seeded) and whole blocks
   go to validation until the validation share of *samples* is as close as possible to
   ``val_fraction`` (for a single file, or equal particle counts, that is the share of
-  frames). Neighbouring frames are nearly identical, so this keeps validation honest.
+  frames). Neighboring frames are nearly identical, so this keeps validation honest.
 * ``"random"``: a seeded per-sample split, exactly ``round(val_fraction * S)`` samples
   in validation: the paper's 70/30 split (its validation frames have near-copies in
   training, so its validation loss is optimistic).
@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -40,7 +39,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .modelfile import file_mode
+from .atomic import atomic_path
 
 FEATURE_NAMES: tuple[str, ...] = ("x", "y", "p", "rho", "N")
 REQUIRED_DATASETS = ("positions", "density", "pressure", "neighbors", "phi")
@@ -141,12 +140,6 @@ def _split_blocks(
     return masks
 
 
-def _atomic_h5_path(out: Path) -> tuple[Path, int]:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    return Path(tmp), fd
-
-
 def build_dataset(
     sim_files: Sequence[str | os.PathLike[str]],
     out: str | os.PathLike[str],
@@ -180,78 +173,68 @@ def build_dataset(
         _split_blocks(infos, val_fraction, rng, block_frames) if split == "blocks" else None
     )
     out = Path(out)
-    tmp, fd = _atomic_h5_path(out)
-    os.fchmod(fd, file_mode())
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as dst:
-            chunk = (min(S, 65536),)
-            d_feat = dst.create_dataset("features", (S, 5), np.float32, chunks=(chunk[0], 5))
-            d_tgt = dst.create_dataset("target", (S,), np.float32, chunks=chunk)
-            d_scene = dst.create_dataset("scene_index", (S,), np.int16, chunks=chunk)
-            d_frame = dst.create_dataset("frame", (S,), np.int32, chunks=chunk)
-            d_part = dst.create_dataset("particle", (S,), np.int32, chunks=chunk)
-            d_split = dst.create_dataset("split", (S,), np.uint8, chunks=chunk)
-            row = 0
-            for fi, (path, info) in enumerate(zip(paths, infos, strict=True)):
-                F, N = info["frames"], info["n"]
-                with h5py.File(path, "r") as src:
-                    pos = np.asarray(src["positions"][:F], dtype=np.float32)
-                    cols = [
-                        pos[..., 0],
-                        pos[..., 1],
-                        np.asarray(src["pressure"][:F], dtype=np.float32),
-                        np.asarray(src["density"][:F], dtype=np.float32),
-                        np.asarray(src["neighbors"][:F]).astype(np.float32),
-                    ]
-                    phi = np.asarray(src["phi"][:F], dtype=np.float32)
-                feats = np.stack([c.reshape(-1) for c in cols], axis=1)
-                for name, arr in zip(FEATURE_NAMES, cols, strict=True):
-                    bad = int(np.count_nonzero(~np.isfinite(arr)))
-                    if bad:
-                        raise ValueError(f"{path}: feature {name!r} has {bad} non-finite values")
-                bad = int(np.count_nonzero(~np.isfinite(phi)))
+    with atomic_path(out) as tmp, h5py.File(tmp, "w") as dst:
+        chunk = (min(S, 65536),)
+        d_feat = dst.create_dataset("features", (S, 5), np.float32, chunks=(chunk[0], 5))
+        d_tgt = dst.create_dataset("target", (S,), np.float32, chunks=chunk)
+        d_scene = dst.create_dataset("scene_index", (S,), np.int16, chunks=chunk)
+        d_frame = dst.create_dataset("frame", (S,), np.int32, chunks=chunk)
+        d_part = dst.create_dataset("particle", (S,), np.int32, chunks=chunk)
+        d_split = dst.create_dataset("split", (S,), np.uint8, chunks=chunk)
+        row = 0
+        for fi, (path, info) in enumerate(zip(paths, infos, strict=True)):
+            F, N = info["frames"], info["n"]
+            with h5py.File(path, "r") as src:
+                pos = np.asarray(src["positions"][:F], dtype=np.float32)
+                cols = [
+                    pos[..., 0],
+                    pos[..., 1],
+                    np.asarray(src["pressure"][:F], dtype=np.float32),
+                    np.asarray(src["density"][:F], dtype=np.float32),
+                    np.asarray(src["neighbors"][:F]).astype(np.float32),
+                ]
+                phi = np.asarray(src["phi"][:F], dtype=np.float32)
+            feats = np.stack([c.reshape(-1) for c in cols], axis=1)
+            for name, arr in zip(FEATURE_NAMES, cols, strict=True):
+                bad = int(np.count_nonzero(~np.isfinite(arr)))
                 if bad:
-                    raise ValueError(f"{path}: /phi has {bad} non-finite values")
-                sl = slice(row, row + F * N)
-                d_feat[sl] = feats
-                d_tgt[sl] = phi.reshape(-1)
-                d_scene[sl] = fi
-                d_frame[sl] = np.repeat(np.arange(F, dtype=np.int32), N)
-                d_part[sl] = np.tile(np.arange(N, dtype=np.int32), F)
-                if frame_masks is not None:
-                    d_split[sl] = np.repeat(frame_masks[fi], N).astype(np.uint8)
-                row += F * N
-            if frame_masks is None:
-                n_val = round(val_fraction * S)
-                s = np.zeros(S, dtype=np.uint8)
-                s[rng.permutation(S)[:n_val]] = 1
-                d_split[:] = s
-            else:
-                n_val = sum(
-                    int(m.sum()) * info["n"] for m, info in zip(frame_masks, infos, strict=True)
-                )
-            attrs = dst.attrs
-            attrs["feature_names"] = json.dumps(list(FEATURE_NAMES))
-            attrs["scenes"] = json.dumps([info["scene"] for info in infos])
-            attrs["source_files"] = json.dumps([str(p) for p in paths])
-            attrs["frames"] = json.dumps([info["frames"] for info in infos])
-            attrs["particles"] = json.dumps([info["n"] for info in infos])
-            attrs["d"] = json.dumps([info["d"] for info in infos])
-            # The solver's kernel per source file (files from before it was recorded: muller).
-            attrs["kernels"] = json.dumps([info["kernel"] for info in infos])
-            attrs["split"] = split
-            attrs["seed"] = int(seed)
-            attrs["val_fraction"] = float(val_fraction)
-            attrs["block_frames"] = int(block_frames)
-            attrs["n_train"] = S - n_val
-            attrs["n_val"] = n_val
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+                    raise ValueError(f"{path}: feature {name!r} has {bad} non-finite values")
+            bad = int(np.count_nonzero(~np.isfinite(phi)))
+            if bad:
+                raise ValueError(f"{path}: /phi has {bad} non-finite values")
+            sl = slice(row, row + F * N)
+            d_feat[sl] = feats
+            d_tgt[sl] = phi.reshape(-1)
+            d_scene[sl] = fi
+            d_frame[sl] = np.repeat(np.arange(F, dtype=np.int32), N)
+            d_part[sl] = np.tile(np.arange(N, dtype=np.int32), F)
+            if frame_masks is not None:
+                d_split[sl] = np.repeat(frame_masks[fi], N).astype(np.uint8)
+            row += F * N
+        if frame_masks is None:
+            n_val = round(val_fraction * S)
+            s = np.zeros(S, dtype=np.uint8)
+            s[rng.permutation(S)[:n_val]] = 1
+            d_split[:] = s
+        else:
+            n_val = sum(
+                int(m.sum()) * info["n"] for m, info in zip(frame_masks, infos, strict=True)
+            )
+        attrs = dst.attrs
+        attrs["feature_names"] = json.dumps(list(FEATURE_NAMES))
+        attrs["scenes"] = json.dumps([info["scene"] for info in infos])
+        attrs["source_files"] = json.dumps([str(p) for p in paths])
+        attrs["frames"] = json.dumps([info["frames"] for info in infos])
+        attrs["particles"] = json.dumps([info["n"] for info in infos])
+        attrs["d"] = json.dumps([info["d"] for info in infos])
+        # The solver's kernel per source file (files from before it was recorded: muller).
+        attrs["kernels"] = json.dumps([info["kernel"] for info in infos])
+        attrs["split"] = split
+        attrs["seed"] = int(seed)
+        attrs["val_fraction"] = float(val_fraction)
+        attrs["block_frames"] = int(block_frames)
+        attrs["n_train"] = S - n_val
+        attrs["n_val"] = n_val
     return {
         "path": str(out),
         "samples": S,

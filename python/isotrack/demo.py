@@ -4,20 +4,27 @@ where the report is and how to start the viewer."""
 
 from __future__ import annotations
 
-import argparse
+import sys
 from pathlib import Path
 
-from .evaluate import ensure_run
-from .render import render_run
-from .scenes import builtin_names
+
+def register(subparsers) -> None:
+    """Add `isotrack demo` to the CLI (cli.py's `_EXTRA`)."""
+    from .cliargs import positive_int
+
+    p = subparsers.add_parser("demo", help="simulate and draw every built-in scene, then the "
+                                           "quick reproduction (what `make demo` runs)")
+    p.add_argument("--out", type=Path, default=Path("demo"))
+    p.add_argument("--frames", type=positive_int, default=120)
+    p.add_argument("--no-report", action="store_true", help="skip the quick reproduction")
+    p.set_defaults(func=run_demo)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m isotrack.demo")
-    ap.add_argument("--out", type=Path, default=Path("demo"))
-    ap.add_argument("--frames", type=int, default=120)
-    ap.add_argument("--no-report", action="store_true", help="skip the quick reproduction")
-    args = ap.parse_args(argv)
+def run_demo(args) -> int:
+    from .evaluate import ensure_run
+    from .render import render_run
+    from .scenes import builtin_names
+
     out = args.out
     for scene in builtin_names():
         run = ensure_run(scene, out / "runs", args.frames, progress=True)
@@ -36,4 +43,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from .cli import main
+
+    sys.exit(main(["demo", *sys.argv[1:]]))

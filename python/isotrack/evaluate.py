@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import frame_features, load_model  # noqa: E402
+from .atomic import atomic_path, atomic_write_text  # noqa: E402
 from .baselines import CONSTANT, EXACT  # noqa: E402
 from .metrics import iou, isoline_distance, rmse  # noqa: E402
 from .progress import progress_bar  # noqa: E402
@@ -307,8 +308,7 @@ def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_fr
 
 
 def _write_rows(path: Path, rows: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["model", "frame", "time", "rmse_m", "rmse_d", "mean_dist_d", "hausdorff_d",
                     "iou"])
@@ -317,7 +317,6 @@ def _write_rows(path: Path, rows: dict) -> None:
                 w.writerow([name, r["frame"], f"{r['time']:.6f}", f"{r['rmse']:.6e}",
                             f"{r['rmse_d']:.6f}", f"{r['mean_dist_d']:.6f}",
                             f"{r['hausdorff_d']:.6f}", f"{r['iou']:.6f}"])
-    tmp.replace(path)
 
 
 def _rmse_plot(path: Path, scene: str, rows: dict) -> None:
@@ -344,13 +343,12 @@ SUMMARY_COLS = ["scene", "model", "frames", "rmse_mean_d", "mean_dist_mean_d",
 
 def write_summary(out: Path, summaries: list[dict]) -> tuple[Path, Path]:
     csv_path, md_path = out / "summary.csv", out / "summary.md"
-    with open(csv_path.with_suffix(".tmp"), "w", newline="") as fh:
+    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=SUMMARY_COLS, extrasaction="ignore")
         w.writeheader()
         for s in summaries:
             w.writerow(s)
-    csv_path.with_suffix(".tmp").replace(csv_path)
-    md_path.write_text(summary_markdown(summaries))
+    atomic_write_text(md_path, summary_markdown(summaries))
     return csv_path, md_path
 
 

@@ -38,12 +38,13 @@ from __future__ import annotations
 import json
 import os
 import struct
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .atomic import atomic_write_bytes
 
 FORMAT_TAG = "isotrack-model"
 FORMAT_VERSION = 1
@@ -64,39 +65,6 @@ __all__ = [
     "save_model",
     "set_offset",
 ]
-
-
-def file_mode() -> int:
-    """Permission bits for new files: ``0o666`` less the process umask (mkstemp uses 0o600)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file in the same dir, fsync, replace)."""
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    directory.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        os.fchmod(fd, file_mode())
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    try:  # make the rename durable; not possible on every platform
-        dfd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
 
 
 def json_safe(value: Any) -> Any:
@@ -199,7 +167,7 @@ def save_model(path: str | os.PathLike[str], arch: str, tensors: Mapping[str, np
                **meta: Any) -> Path:
     """Write a model file atomically and return its path (arguments as :func:`model_bytes`)."""
     path = Path(path)
-    _atomic_write_bytes(path, model_bytes(arch, tensors, where=f"save_model({path})", **meta))
+    atomic_write_bytes(path, model_bytes(arch, tensors, where=f"save_model({path})", **meta))
     return path
 
 

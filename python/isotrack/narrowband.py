@@ -8,8 +8,8 @@ equal the full-grid ones when every isoline point lies within ``band - dx`` of a
 particle. Lengths in metres.
 
 Gates (``surface_gate``): ``"phi"`` — the (learned) per-particle value above a threshold, OR
-few neighbours (a droplet has phi = -r like an interior particle, so phi alone cannot see it);
-``"neighbors"`` — neighbour count N more than ``N_MARGIN`` below the median count (the
+few neighbors (a droplet has phi = -r like an interior particle, so phi alone cannot see it);
+``"neighbors"`` — neighbor count N more than ``N_MARGIN`` below the median count (the
 interior's, whatever the resolution or packing: 20 on the initial lattice, 23 once settled); ``"density"`` — rho below a fraction
 of rho0. Defaults were measured on the five test scenes (see ``isotrack bench``).
 """
@@ -74,7 +74,7 @@ def surface_gate(
         if nb.size == 0:
             return np.zeros(0, bool)
         if nb.min() < 0:
-            raise ValueError("neighbour counts must be non-negative")
+            raise ValueError("neighbor counts must be non-negative")
         # Median of small integers by counting (O(N), no sort).
         counts = np.cumsum(np.bincount(nb.astype(np.int64, copy=False)))
         median = int(np.searchsorted(counts, (nb.size + 1) // 2))

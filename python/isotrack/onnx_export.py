@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from .modelfile import file_mode, load_model_file
+from .atomic import atomic_write_bytes
+from .modelfile import load_model_file
 
 __all__ = ["export_onnx"]
 
@@ -110,17 +110,4 @@ def export_onnx(
     }
     helper.set_model_props(model, props)
     onnx.checker.check_model(model, full_check=True)
-    out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        os.fchmod(fd, file_mode())
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(model.SerializeToString())
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    return atomic_write_bytes(out_path, model.SerializeToString())

@@ -2,7 +2,7 @@
 
 What someone without isotrack would write: a ``scipy.spatial.cKDTree`` k-nearest query
 bounded by ``R`` (all cores), then the Zhu–Bridson / centroid-form sums as dense numpy
-reductions over the (points, k) neighbour table. Used by ``isotrack bench`` for timings
+reductions over the (points, k) neighbor table. Used by ``isotrack bench`` for timings
 and by the tests as an independent check of the Rust core. Lengths in metres.
 """
 

@@ -14,15 +14,15 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon as MplPolygon  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
+from .atomic import atomic_path  # noqa: E402
 from .progress import progress_bar  # noqa: E402
 from .simulate import open_run  # noqa: E402
 from .tracker import DX_FACTOR, ground_truth_isolines, read_frame  # noqa: E402
 
 
 def _atomic_save(fig, path: Path, **kw) -> None:
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, **kw)
-    tmp.replace(path)
+    with atomic_path(path, keep_suffix=True) as tmp:
+        fig.savefig(tmp, **kw)
 
 
 def draw_scene(ax, domain, obstacles) -> None:
@@ -137,8 +137,7 @@ def animate_run(f, path: Path, obstacles, dx_factor=DX_FACTOR, max_frames=120, p
             images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
             plt.close(fig)
             bar.advance()
-    tmp = path.with_name(path.stem + ".tmp.gif")
-    images[0].save(tmp, save_all=True, append_images=images[1:], duration=50, loop=0,
-                   optimize=True)
-    tmp.replace(path)
+    with atomic_path(path, keep_suffix=True) as tmp:
+        images[0].save(tmp, save_all=True, append_images=images[1:], duration=50, loop=0,
+                       optimize=True)
     return path

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import load_model
+from .atomic import atomic_write_text
 from .scenes import TEST_SCENES
 from .tracker import Tracker
 
@@ -203,13 +204,13 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
             rows.extend(evaluate_scene(run, preds, eval_dir / s, progress=progress).values())
         eval_dir.mkdir(exist_ok=True)
         write_summary(eval_dir, rows)
-        (eval_dir / "summary.json").write_text(json.dumps(rows, indent=1))
+        atomic_write_text(eval_dir / "summary.json", json.dumps(rows, indent=1))
 
     step("timings")
     timing_path = out / "timings.json"
     if not _done(timing_path):
         t = timings(models_dir, P.timing_sizes)
-        timing_path.write_text(json.dumps(t, indent=1))
+        atomic_write_text(timing_path, json.dumps(t, indent=1))
     write_report(out, summaries, info, seed_summaries)
 
     step("seeds")
@@ -228,7 +229,7 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
                     print(f"   seed {seed}: {s}")
                 for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
                     seed_rows.append({"seed": seed, **r})
-        _atomic_text(seeds_path, json.dumps(seed_rows, indent=1))
+        atomic_write_text(seeds_path, json.dumps(seed_rows, indent=1))
 
     step("report")
     log["finished"] = time.time()
@@ -242,9 +243,7 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
         except (json.JSONDecodeError, AttributeError):
             runs_log = []
     runs_log.append(log)
-    tmp = log_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"runs": runs_log}, indent=1, default=str))
-    tmp.replace(log_path)
+    atomic_write_text(log_path, json.dumps({"runs": runs_log}, indent=1, default=str))
     return write_report(out, summaries, info, seed_summaries)
 
 
@@ -256,12 +255,6 @@ def budget(P: Preset, seed: int) -> dict:
             "ablation_epochs": pick(P.seed_ablation_epochs, P.ablation_epochs),
             "lstm_epochs": pick(P.seed_lstm_epochs, P.lstm_epochs),
             "lstm_max_samples": pick(P.seed_lstm_max_samples, P.lstm_max_samples)}
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def ensure_offset(path: Path, train_runs, d: float, max_frames: int) -> float:
@@ -277,7 +270,7 @@ def ensure_offset(path: Path, train_runs, d: float, max_frames: int) -> float:
         modelfile.set_offset(path, c)
         rec[path.stem] = {"offset_c_m": c, "offset_c_d": c / d, "xatol_d": OFFSET_XTOL_D,
                           "frames": max_frames}
-        _atomic_text(rec_path, json.dumps(rec, indent=1))
+        atomic_write_text(rec_path, json.dumps(rec, indent=1))
     return float(rec[path.stem]["offset_c_m"])
 
 
@@ -297,7 +290,7 @@ def ensure_baselines(bdir: Path, train_runs, d: float, max_frames: int):
                "exact": {"offset_c_m": exact.offset, "offset_c_d": exact.offset / d},
                "frames": max_frames}
         constant_model(const.value, const.offset).save(bdir / "constant.safetensors")
-        _atomic_text(rec_path, json.dumps(rec, indent=1))
+        atomic_write_text(rec_path, json.dumps(rec, indent=1))
     rec = json.loads(rec_path.read_text())
     return [constant_predictor(rec["constant"]["value_m"], rec["constant"]["offset_c_m"]),
             ground_truth_predictor(offset=rec["exact"]["offset_c_m"])]
@@ -327,19 +320,10 @@ def _attr(run: Path, key: str):
         return f.attrs[key]
 
 
-def _median_time(fn, repeats=3) -> float:
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
-
-
 def timings(models_dir: Path, sizes) -> dict:
     """Per-frame cost of each stage at each size (the dam break after 0.5 s, `bench.developed`),
     and model file sizes and load-to-first-prediction times."""
-    from .bench import developed
+    from .bench import developed, timeit
 
     model = load_model(models_dir / "proposed.safetensors")
     rows = []
@@ -355,7 +339,7 @@ def timings(models_dir: Path, sizes) -> dict:
         rows.append({
             "particles": len(sim),
             "grid_nodes": tr.shape[0] * tr.shape[1],
-            "sim_frame_ms": 1e3 * _median_time(lambda: sim.step_frame(), 2),
+            "sim_frame_ms": 1e3 * timeit(lambda: sim.step_frame(), 2, min_sample=0),
             "index_ms": ms("index"),
             "zb_particles_ms": ms("phi"),
             "inference_ms": ms("features", "inference"),
@@ -380,7 +364,7 @@ def timings(models_dir: Path, sizes) -> dict:
                 with torch.inference_mode():
                     m(torch.zeros(1, 3, m.input_size if hasattr(m, "input_size") else 6))
         try:
-            loads[arch] = {"bytes": path.stat().st_size, "load_ms": 1e3 * _median_time(load, 5)}
+            loads[arch] = {"bytes": path.stat().st_size, "load_ms": 1e3 * timeit(load, 5, min_sample=0)}
         except Exception as e:  # the LSTM forward signature may differ; record, don't hide
             loads[arch] = {"bytes": path.stat().st_size, "error": str(e)}
     return {"per_frame": rows, "model_load": loads}
@@ -414,7 +398,7 @@ def separated(a, b) -> bool:
 
 
 def ranked(values: dict[str, list[float]], reverse=False) -> str:
-    """`a > b ≈ c`: names ordered by mean, `≈` where neighbours' seed spreads overlap."""
+    """`a > b ≈ c`: names ordered by mean, `≈` where neighbors' seed spreads overlap."""
     names = sorted(values, key=lambda k: np.mean(values[k]), reverse=reverse)
     outs = names[:1]
     for prev, cur in zip(names, names[1:], strict=False):
@@ -547,7 +531,7 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
                + ", ".join(f"{k} {v:.0f}" for k, v in durations.items())
                + f"; total {sum(durations.values()):.0f}.", ""]
     md += ["## Feature correlation (paper Fig. 3)", "",
-           "Claim: density and neighbour count correlate strongly with the level set; x least.",
+           "Claim: density and neighbor count correlate strongly with the level set; x least.",
            "", "![correlation](features/correlation.png)", ""]
     if (out / "features" / "correlation.csv").exists():
         md += ["```", (out / "features" / "correlation.csv").read_text().strip(), "```", ""]
@@ -641,7 +625,7 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
            "Claim: inferring φ̂ removes the per-particle level-set pass and scales better.", "",
            _table(t["per_frame"], [("particles", "particles"), ("grid_nodes", "grid nodes"),
                                    ("sim_frame_ms", "simulation"),
-                                   ("index_ms", "neighbour index (shared)"),
+                                   ("index_ms", "neighbor index (shared)"),
                                    ("zb_particles_ms", "ZB φ at particles"),
                                    ("inference_ms", "model inference"),
                                    ("zb_grid_ms", "ZB on grid"),
@@ -652,8 +636,8 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
                   [("model", "model"), ("bytes", "bytes"), ("load_ms", "load ms")]), ""]
     md += ["## Discussion", "", _discussion(by, prop, summaries, t, rows, dists), ""]
     text = "\n".join(md)
-    (out / "index.md").write_text(text)
-    (out / "index.html").write_text(markdown_to_html(text))
+    atomic_write_text(out / "index.md", text)
+    atomic_write_text(out / "index.html", markdown_to_html(text))
     return out / "index.md"
 
 

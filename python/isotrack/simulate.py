@@ -9,14 +9,13 @@ produces exactly the frames an uninterrupted run would (the state is float32, st
 from __future__ import annotations
 
 import json
-import signal
-from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from . import Simulation, __version__, zhu_bridson_particles
+from .atomic import stop_on_signals
 from .progress import progress_bar
 
 FORMAT_VERSION = 1
@@ -24,20 +23,6 @@ FORMAT_VERSION = 1
 
 class Interrupted(Exception):
     """Raised when a run was stopped by SIGINT/SIGTERM after saving what it had."""
-
-
-@contextmanager
-def stop_on_signals():
-    """Turn SIGTERM (and SIGINT) into KeyboardInterrupt while a job runs."""
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
 
 
 def _check_writable(out: Path, force: bool, resume: bool) -> None:

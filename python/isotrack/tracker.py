@@ -3,7 +3,7 @@
 `Tracker` wraps the Rust `tracker`: built once from a frame's parameters (particle radius,
 R, the domain grid) and an optional model, its `frame(...)` returns φ_i, the ground-truth
 (Zhu–Bridson) isolines, φ̂ and the learned isolines (and, on request, both grid fields),
-with the time of each stage. The neighbour index of the frame's positions is built once
+with the time of each stage. The neighbor index of the frame's positions is built once
 and shared by every stage. The viewer, `evaluate`, `reproduce`, `track`, the bench and the
 C ABI (`isotrack_tracker_*`) all go through it.
 

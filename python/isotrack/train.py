@@ -25,7 +25,7 @@ ours directly, only the ordering between the ablation runs can.
 
 Defaults (``epochs=200, lr=1e-4, batch_size=4096, patience=20``), measured on the 2-core
 CPU of the development container with a 1.45 M-row proxy dataset (1000 frames x 1450
-particles, real Zhu-Bridson phi, density and neighbour counts of a moving pool with
+particles, real Zhu-Bridson phi, density and neighbor counts of a moving pool with
 droplets; 1.015 M training rows, 248 steps per epoch): one ``proposed`` epoch takes
 0.8 s on an idle machine, up to 1.8 s when it is shared, so 200 epochs take 3-6 min.
 lr 1e-4 is the paper's value and still improves slowly at epoch 200 (validation loss
@@ -49,7 +49,6 @@ import json
 import math
 import os
 import random
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -60,6 +59,7 @@ import torch
 from torch import nn
 
 from . import modelfile
+from .atomic import atomic_path
 from .dataset import FEATURE_NAMES, dataset_info, feature_columns, load_split, lstm_sequences
 from .models import (
     ARCHS,
@@ -134,18 +134,8 @@ def checkpoint_path(out_path: str | os.PathLike[str], checkpoint_dir: str | None
 
 
 def _atomic_torch_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, modelfile.file_mode())
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(obj, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
 
 
 def _stats(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:

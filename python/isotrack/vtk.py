@@ -14,6 +14,7 @@ from xml.sax.saxutils import quoteattr
 import meshio
 import numpy as np
 
+from .atomic import atomic_write_text
 from .progress import progress_bar
 from .simulate import open_run
 from .tracker import DX_FACTOR, ground_truth_isolines, read_frame
@@ -76,11 +77,7 @@ def export_vtk(run, out, dx_factor: float = DX_FACTOR, progress: bool = True) ->
         f'    <DataSet timestep="{t:.9g}" part="1" file={quoteattr(i)}/>'
         for t, p, i in entries
     )
-    pvd = out / "run.pvd"
-    tmp = out / "run.pvd.tmp"
-    tmp.write_text(
+    return atomic_write_text(
+        out / "run.pvd",
         '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n'
-        f"{rows}\n  </Collection>\n</VTKFile>\n"
-    )
-    tmp.replace(pvd)
-    return pvd
+        f"{rows}\n  </Collection>\n</VTKFile>\n")

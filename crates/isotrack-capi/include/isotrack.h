@@ -311,7 +311,7 @@ void isotrack_tracker_free(IsotrackTracker *tracker);
 /**
  * Run the `stages` (ISOTRACK_STAGE_* bits) on one frame of n particles in id order:
  * positions_xy (2n interleaved float x, y, metres), pressure, density (n floats) and
- * neighbour counts (n int32) — what the simulation holds. The neighbour index is built once
+ * neighbor counts (n int32) — what the simulation holds. The neighbor index is built once
  * and shared by every stage. Writes φ_i to `out_phi` (n doubles) with ISOTRACK_STAGE_PHI and
  * φ̂ (without the offset) to `out_phi_hat` (n doubles) with ISOTRACK_STAGE_LEARNED; either
  * may be NULL to skip it. The isolines stay in the tracker for isotrack_tracker_isolines().
@@ -352,7 +352,7 @@ IsotrackStatus isotrack_tracker_isolines(const IsotrackTracker *tracker,
                                          size_t *n_lines);
 
 /**
- * Seconds each stage of the last frame took, ISOTRACK_TRACKER_TIMES doubles: neighbour
+ * Seconds each stage of the last frame took, ISOTRACK_TRACKER_TIMES doubles: neighbor
  * index, φ_i, ground-truth grid, ground-truth isolines, features, inference,
  * reconstruction M, learned isolines (0 for stages not run).
  *

@@ -153,7 +153,7 @@ fn zb_weight(d2: f64, inv_r2: f64) -> f64 {
 fn centroid_at(index: &PointIndex, value: &[f64], q: [f64; 2], r_big: f64, inv_r2: f64) -> f64 {
     let (mut sk, mut sx, mut sy, mut sv) = (0.0, 0.0, 0.0, 0.0);
     let r2 = r_big * r_big;
-    for s in index.grid.neighbour_ranges(q[0], q[1]).iter() {
+    for s in index.grid.neighbor_ranges(q[0], q[1]).iter() {
         let p = index.sorted[s as usize];
         let dx = p[0] - q[0];
         let dy = p[1] - q[1];
@@ -192,7 +192,7 @@ pub(crate) struct RowScratch {
 /// `i1 − i0`). Bit-identical to calling [`centroid_at`] at every node: the particles of the
 /// (up to three) cell rows around the row are gathered once, in slot order, dropping only
 /// those whose every term is exactly zero (`dy² ≥ R²`); consecutive nodes in the same
-/// (clamped) cell share their neighbour ranges, so they run together in lanes, branch-free
+/// (clamped) cell share their neighbor ranges, so they run together in lanes, branch-free
 /// over the same candidates in the same order (a zero weight adds `±0.0`, which leaves every
 /// sum unchanged).
 pub(crate) fn centroid_row_span(
@@ -310,7 +310,7 @@ fn centroid_row_span_generic(
     let (px, py, pv, off) = (&scratch.px[..], &scratch.py[..], &scratch.pv[..], &scratch.off[..]);
     let mut i = i0;
     while i < i1 {
-        // The run of nodes sharing this node's cell (hence its neighbour ranges).
+        // The run of nodes sharing this node's cell (hence its neighbor ranges).
         let cx = cg.cell_xy(grid.node(j, i)[0], y).0;
         let mut end = i + 1;
         while end < i1 && cg.cell_xy(grid.node(j, end)[0], y).0 == cx {
@@ -361,9 +361,9 @@ fn centroid_row_span_generic(
 #[inline(always)]
 fn softmin_at(index: &PointIndex, value: &[f64], q: [f64; 2], r_big: f64, tau: f64) -> f64 {
     let r2 = r_big * r_big;
-    // Two passes over the few neighbours: the minimum, then a shifted log-sum-exp.
+    // Two passes over the few neighbors: the minimum, then a shifted log-sum-exp.
     let mut m = f64::INFINITY;
-    let ranges = index.grid.neighbour_ranges(q[0], q[1]);
+    let ranges = index.grid.neighbor_ranges(q[0], q[1]);
     for s in ranges.iter() {
         let p = index.sorted[s as usize];
         let d2 = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);

@@ -412,7 +412,7 @@ mod tests {
     }
 
     /// The particles, `(r, R)`, a d/2 grid and the gate: the particle's own φ (surface layers
-    /// are above −0.4 d) or few neighbours.
+    /// are above −0.4 d) or few neighbors.
     fn gated_scene() -> (Vec<[f64; 2]>, f64, f64, GridSpec, Vec<bool>) {
         let d = 0.01;
         let p = particles(d);

@@ -1,4 +1,4 @@
-//! Uniform cell grid with counting sort: the one neighbour search of isotrack.
+//! Uniform cell grid with counting sort: the one neighbor search of isotrack.
 //!
 //! Points are binned into square cells of side `cell ≥ radius` (metres); a counting sort
 //! gives the points of each cell as one contiguous range, so a radius query scans three
@@ -107,21 +107,21 @@ impl CellGrid {
     /// The (up to three) contiguous slot ranges holding every point within one cell of the
     /// point `(x, y)`: the 3×3 block of cells around it, row by row.
     #[inline(always)]
-    pub fn neighbour_ranges(&self, x: f64, y: f64) -> NeighbourRanges {
+    pub fn neighbor_ranges(&self, x: f64, y: f64) -> NeighborRanges {
         self.ranges_within(x, y, 1)
     }
 
     /// The slot ranges of the `(2·reach + 1)²` cells around the point, row by row (`reach` ≤ 2):
     /// with cells of side `h / reach` they hold every point within `h`.
     #[inline(always)]
-    pub fn ranges_within(&self, x: f64, y: f64, reach: usize) -> NeighbourRanges {
+    pub fn ranges_within(&self, x: f64, y: f64, reach: usize) -> NeighborRanges {
         debug_assert!(reach <= 2);
         let (cx, cy) = self.cell_xy(x, y);
         let x0 = cx.saturating_sub(reach);
         let x1 = (cx + reach).min(self.nx - 1);
         let y0 = cy.saturating_sub(reach);
         let y1 = (cy + reach).min(self.ny - 1);
-        let mut r = NeighbourRanges {
+        let mut r = NeighborRanges {
             ranges: [(0, 0); 5],
             len: 0,
         };
@@ -136,14 +136,14 @@ impl CellGrid {
 }
 
 /// Up to five slot ranges `[a, b)` (one per cell row) returned by
-/// [`CellGrid::neighbour_ranges`] and [`CellGrid::ranges_within`].
+/// [`CellGrid::neighbor_ranges`] and [`CellGrid::ranges_within`].
 #[derive(Clone, Copy, Debug)]
-pub struct NeighbourRanges {
+pub struct NeighborRanges {
     pub ranges: [(u32, u32); 5],
     pub len: usize,
 }
 
-impl NeighbourRanges {
+impl NeighborRanges {
     #[inline(always)]
     pub fn iter(&self) -> impl Iterator<Item = u32> + '_ {
         self.ranges[..self.len].iter().flat_map(|&(a, b)| a..b)
@@ -176,7 +176,7 @@ impl PointIndex {
     #[inline]
     pub fn for_each_within(&self, q: [f64; 2], radius: f64, mut f: impl FnMut(usize, f64)) {
         let r2 = radius * radius;
-        for s in self.grid.neighbour_ranges(q[0], q[1]).iter() {
+        for s in self.grid.neighbor_ranges(q[0], q[1]).iter() {
             let p = self.sorted[s as usize];
             let dx = p[0] - q[0];
             let dy = p[1] - q[1];
@@ -222,7 +222,7 @@ mod tests {
     }
 
     #[test]
-    fn neighbour_search_equals_brute_force_on_random_points() {
+    fn neighbor_search_equals_brute_force_on_random_points() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let pts: Vec<[f64; 2]> = (0..2000)
             .map(|_| [rng.random_range(-1.0..2.0), rng.random_range(0.0..1.0)])
@@ -238,7 +238,7 @@ mod tests {
     }
 
     #[test]
-    fn neighbour_search_handles_pairs_at_and_around_the_radius() {
+    fn neighbor_search_handles_pairs_at_and_around_the_radius() {
         let h = 0.1f64;
         // Pairs at 0.9999 h (inside), h (outside: the kernels vanish at r = h), 1.0001 h.
         for (dist, expect) in [(0.9999 * h, Some(true)), (h, None), (1.0001 * h, Some(false))] {

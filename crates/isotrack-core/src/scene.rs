@@ -502,7 +502,7 @@ impl Scene {
 /// settling and because the study ran with it.
 pub const DEFAULT_VISCOSITY_FACTOR: f64 = 0.1 / 8.0;
 
-/// Default support radius in units of d. At `h = 2.8 d` a lattice particle has 20 neighbours
+/// Default support radius in units of d. At `h = 2.8 d` a lattice particle has 20 neighbors
 /// (the paper's 15–20) and the Wendland C2 gradient of a linear field on the lattice is 99 %
 /// of exact (the spiky gradient the solver used before: 96 %; 90.5 % at the often quoted
 /// `2.4 d`, which steepened the hydrostatic profile by over 10 %, measured). The Wendland

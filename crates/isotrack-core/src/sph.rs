@@ -4,13 +4,13 @@
 //! and a run can resume bit-identically from its last frame. Each step:
 //! 1. particles are counting-sorted by cell (ties by particle id, so the order depends only
 //!    on the positions) and the arrays permuted into that order for locality;
-//! 2. one pass over the 3×3 cells builds the fluid and boundary neighbour lists (CSR) and the
+//! 2. one pass over the 3×3 cells builds the fluid and boundary neighbor lists (CSR) and the
 //!    summation density `ρ_i = Σ_j m W(r_ij) + Σ_b ψ_b W(r_ib)` (self included; W is the
 //!    Wendland C2 kernel, the same kernel whose gradient gives the pressure force, by
 //!    default; see `physics.kernel` below);
 //! 3. pressure `p = k(ρ − ρ0)`, clamped at zero (no tensile attraction: free surfaces do not
 //!    clump and walls do not stick; the feature `p` is this clamped value);
-//! 4. forces from the neighbour lists: symmetric pressure, Müller viscosity, boundary
+//! 4. forces from the neighbor lists: symmetric pressure, Müller viscosity, boundary
 //!    pressure, gravity; then the time step from the CFL, force and viscous limits, clipped so
 //!    frames land exactly on multiples of `frame_dt`;
 //!
@@ -44,21 +44,21 @@
 //! 5. a mouse drag (scripted or live) blends velocities toward the drag's capped velocity;
 //! 6. symplectic (semi-implicit) Euler, then a safety projection out of walls and obstacles.
 //!
-//! Every per-particle result is a sum over that particle's neighbours in a fixed order, so
+//! Every per-particle result is a sum over that particle's neighbors in a fixed order, so
 //! the results are bit-identical for any number of threads.
 
 use crate::boundary::Boundary;
 use crate::error::{Error, Result};
 use crate::geometry::Polygon;
 use crate::kernels::{Kernel, Kernels};
-use crate::neighbors::{CellGrid, NeighbourRanges};
+use crate::neighbors::{CellGrid, NeighborRanges};
 use crate::scene::{DragPath, Params, Scene};
 use rayon::prelude::*;
 
-/// Particles per chunk of the neighbour-list pass (fixed, so results do not depend on the
+/// Particles per chunk of the neighbor-list pass (fixed, so results do not depend on the
 /// thread count).
 const CHUNK: usize = 512;
-/// Cells per support radius of the fluid neighbour grid.
+/// Cells per support radius of the fluid neighbor grid.
 const FLUID_REACH: usize = 2;
 /// CFL number: `dt ≤ CFL · h / (c + v_max)`.
 pub const CFL: f64 = 0.15;
@@ -145,7 +145,7 @@ pub struct Simulation {
     order: Vec<u32>,
     tmp2: Vec<[f32; 2]>,
     tmp_id: Vec<u32>,
-    // Neighbour lists, per chunk of CHUNK particles (reused, so no per-step allocation).
+    // Neighbor lists, per chunk of CHUNK particles (reused, so no per-step allocation).
     fl_chunks: Vec<ChunkLists>,
     // Snapshots by id.
     pub x_by_id: Vec<[f32; 2]>,
@@ -265,8 +265,8 @@ impl Simulation {
             steps: 0,
             last_dt: 0.0,
         };
-        // Density, pressure and neighbour counts of the initial state.
-        sim.sort_and_neighbours();
+        // Density, pressure and neighbor counts of the initial state.
+        sim.sort_and_neighbors();
         sim.snapshot();
         Ok(sim)
     }
@@ -316,7 +316,7 @@ impl Simulation {
         }
         self.time = time;
         self.frame = frame;
-        self.sort_and_neighbours();
+        self.sort_and_neighbors();
         self.snapshot();
         Ok(())
     }
@@ -417,7 +417,7 @@ impl Simulation {
     }
 
     fn step_inner(&mut self, t_end: f64) -> Result<()> {
-        // Density and neighbours of the current positions are already known after the last
+        // Density and neighbors of the current positions are already known after the last
         // step's sort (done at the end of each step, so snapshots are consistent).
         self.forces();
         let dt = self.time_step(t_end);
@@ -426,12 +426,12 @@ impl Simulation {
         self.time += dt;
         self.steps += 1;
         self.last_dt = dt;
-        self.sort_and_neighbours();
+        self.sort_and_neighbors();
         Ok(())
     }
 
-    /// Sort by cell, build neighbour lists and compute density, pressure and counts.
-    fn sort_and_neighbours(&mut self) {
+    /// Sort by cell, build neighbor lists and compute density, pressure and counts.
+    fn sort_and_neighbors(&mut self) {
         let grid = &mut self.grid;
         self.keys.clear();
         let g: &CellGrid = grid;
@@ -466,7 +466,7 @@ impl Simulation {
         }
     }
 
-    /// Neighbour lists, density, pressure and counts of the cell-ordered particles.
+    /// Neighbor lists, density, pressure and counts of the cell-ordered particles.
     fn densities<F: Form>(&mut self) {
         let kern = self.kernels;
         // × kernel_norm: 1 for Müller, so its constants are bit for bit the study's.
@@ -504,7 +504,7 @@ impl Simulation {
                     nnb[k] = fl;
                     let mut dens = m_w * w_sum;
                     if !bnd.is_empty() {
-                        let rb = bnd.grid.neighbour_ranges(xi[0] as f64, xi[1] as f64);
+                        let rb = bnd.grid.neighbor_ranges(xi[0] as f64, xi[1] as f64);
                         // ψ_b is already a mass (ρ0·d²), so no m here.
                         dens += w_coef * scan_weighted::<F>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h);
                     }
@@ -872,7 +872,7 @@ impl Form for MullerForm {
 fn scan<F: Form>(
     out: &mut Vec<u32>,
     x: &[[f32; 2]],
-    rg: &NeighbourRanges,
+    rg: &NeighborRanges,
     xi: [f32; 2],
     h2: f32,
     inv_h: f32,
@@ -918,7 +918,7 @@ fn scan<F: Form>(
 
 /// Number of candidates in the ranges.
 #[inline(always)]
-fn candidates(rg: &NeighbourRanges) -> usize {
+fn candidates(rg: &NeighborRanges) -> usize {
     rg.ranges[..rg.len].iter().map(|&(a, b)| (b - a) as usize).sum()
 }
 
@@ -931,7 +931,7 @@ fn scan_weighted<F: Form>(
     out: &mut Vec<u32>,
     x: &[[f32; 2]],
     psi: &[f32],
-    rg: &NeighbourRanges,
+    rg: &NeighborRanges,
     xi: [f32; 2],
     h2: f32,
     inv_h: f32,

@@ -1,7 +1,7 @@
 //! The per-frame pipeline, written once (design.md §1): a frame's particles → the ground truth
 //! (Zhu–Bridson φ_i, its grid field and isolines, black) and the learned surface (features →
 //! φ̂ → reconstruction `M` → isolines, red). A [`Tracker`] is built once from its settings
-//! and an optional model; [`Tracker::frame`] builds the neighbour index of the frame's
+//! and an optional model; [`Tracker::frame`] builds the neighbor index of the frame's
 //! positions once and every stage reuses it. The results are bit-identical to the separate
 //! functions of `levelset`, `contour` and `model` (same arithmetic in the same order).
 //! Lengths in metres; times in seconds.
@@ -24,13 +24,13 @@ pub struct TrackerSettings {
 }
 
 /// One frame's particles in id order: positions (m), pressure (Pa), density (kg/m², 2D) and
-/// neighbour counts — what a simulation holds and a run file stores.
+/// neighbor counts — what a simulation holds and a run file stores.
 #[derive(Clone, Copy, Debug)]
 pub struct FrameParticles<'a> {
     pub positions: &'a [[f32; 2]],
     pub pressure: &'a [f32],
     pub density: &'a [f32],
-    pub neighbours: &'a [i32],
+    pub neighbors: &'a [i32],
 }
 
 /// Where the learned values come from: the tracker's model, or values given by the caller
@@ -57,7 +57,7 @@ pub struct Stages {
 /// Wall time of each stage of one frame, s (zero for stages not run).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StageTimes {
-    /// Positions to f64 and the neighbour index (shared by every stage below).
+    /// Positions to f64 and the neighbor index (shared by every stage below).
     pub index: f64,
     pub phi: f64,
     pub truth_grid: f64,
@@ -100,7 +100,7 @@ pub fn frame_features(p: &FrameParticles, names: &[String]) -> Result<Vec<f32>> 
             "y" => Box::new(|i| p.positions[i][1]),
             "p" => Box::new(|i| p.pressure[i]),
             "rho" => Box::new(|i| p.density[i]),
-            "N" => Box::new(|i| p.neighbours[i] as f32),
+            "N" => Box::new(|i| p.neighbors[i] as f32),
             other => return Err(invalid(format!("unknown feature {other:?}; known: x, y, p, rho, N"))),
         };
         for i in 0..n {
@@ -130,14 +130,14 @@ impl Tracker {
     /// Run `stages` on one frame. The learned stages use `values` (the model by default).
     pub fn frame(&self, p: &FrameParticles, stages: Stages, values: Values) -> Result<TrackedFrame> {
         let n = p.positions.len();
-        if p.pressure.len() != n || p.density.len() != n || p.neighbours.len() != n {
+        if p.pressure.len() != n || p.density.len() != n || p.neighbors.len() != n {
             return Err(invalid(format!(
-                "a frame needs one pressure, density and neighbour count per particle: {} \
-                 positions, {} pressures, {} densities, {} neighbour counts",
+                "a frame needs one pressure, density and neighbor count per particle: {} \
+                 positions, {} pressures, {} densities, {} neighbor counts",
                 n,
                 p.pressure.len(),
                 p.density.len(),
-                p.neighbours.len()
+                p.neighbors.len()
             )));
         }
         let s = &self.settings;
@@ -243,7 +243,7 @@ mod tests {
             positions: &x,
             pressure: &p,
             density: &rho,
-            neighbours: &nb,
+            neighbors: &nb,
         };
         let s = settings();
         let tr = Tracker::new(s, None).unwrap();
@@ -270,7 +270,7 @@ mod tests {
             positions: &x,
             pressure: &p,
             density: &rho,
-            neighbours: &nb,
+            neighbors: &nb,
         };
         let s = settings();
         let tr = Tracker::new(s, None).unwrap();
@@ -316,7 +316,7 @@ mod tests {
             positions: &x,
             pressure: &p,
             density: &rho,
-            neighbours: &nb,
+            neighbors: &nb,
         };
         let names: Vec<String> = ["N", "x", "rho"].iter().map(|s| s.to_string()).collect();
         let f = frame_features(&fp, &names).unwrap();
@@ -333,7 +333,7 @@ mod tests {
             positions: &x,
             pressure: &p[1..],
             density: &rho,
-            neighbours: &nb,
+            neighbors: &nb,
         };
         let st = Stages {
             phi: true,
@@ -352,7 +352,7 @@ mod tests {
             positions: &xn,
             pressure: &p,
             density: &rho,
-            neighbours: &nb,
+            neighbors: &nb,
         };
         assert!(tr
             .frame(&fp, st, Values::Model)
@@ -363,7 +363,7 @@ mod tests {
             positions: &x,
             pressure: &p,
             density: &rho,
-            neighbours: &nb,
+            neighbors: &nb,
         };
         let learned = Stages {
             phi: false,

@@ -181,7 +181,7 @@ impl Simulation {
         unsafe { view1(slf, ptr, n) }
     }
 
-    /// Neighbour count N (other fluid particles within h), (N,) int32.
+    /// Neighbor count N (other fluid particles within h), (N,) int32.
     #[getter]
     fn neighbors<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
         let (ptr, n) = {

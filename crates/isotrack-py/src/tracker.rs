@@ -46,7 +46,7 @@ impl Tracker {
     }
 
     /// Run the stages on one frame's arrays (id order): positions (N, 2) float32, pressure,
-    /// density float32 and neighbour counts int32. `phi_hat` (float64, with `offset` in m)
+    /// density float32 and neighbor counts int32. `phi_hat` (float64, with `offset` in m)
     /// replaces the model's values. Returns a dict of what was run.
     #[pyo3(signature = (positions, pressure, density, neighbors, phi=true, truth=true,
                         learned=true, fields=false, phi_hat=None, offset=0.0))]
@@ -78,7 +78,7 @@ impl Tracker {
             positions: pos,
             pressure: slice(&pressure, "pressure")?,
             density: slice(&density, "density")?,
-            neighbours: slice(&neighbors, "neighbors")?,
+            neighbors: slice(&neighbors, "neighbors")?,
         };
         let given = match &phi_hat {
             Some(a) => Some(slice(a, "phi_hat")?),

@@ -78,19 +78,26 @@ def measure_one(browser, scene: str, spacing: float | None, model: Path, seconds
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m isotrack.viewer.measure", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="pool_mouse")
-    ap.add_argument("--spacings", default=f"default,{0.02 / math.sqrt(7):.6f}",
-                    help="comma-separated particle spacings in metres ('default': the scene's)")
-    ap.add_argument("--model", type=Path, default=None,
-                    help="model file (default: random 5-64-32-1)")
-    ap.add_argument("--seconds", type=float, default=8.0, help="measuring window per resolution")
-    ap.add_argument("--warmup", type=float, default=2.0, help="seconds before measuring")
-    ap.add_argument("--chromium", default="/usr/bin/chromium")
-    args = ap.parse_args(argv)
+def register(subparsers) -> None:
+    """Add `isotrack view-measure` to the CLI (cli.py's `_EXTRA`)."""
+    from isotrack.cliargs import positive_float
 
+    p = subparsers.add_parser("view-measure", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter,
+                              help="frames per second of the viewer in headless Chromium")
+    p.add_argument("--scene", default="pool_mouse")
+    p.add_argument("--spacings", default=f"default,{0.02 / math.sqrt(7):.6f}",
+                   help="comma-separated particle spacings in metres ('default': the scene's)")
+    p.add_argument("--model", type=Path, default=None,
+                   help="model file (default: random 5-64-32-1)")
+    p.add_argument("--seconds", type=positive_float, default=8.0,
+                   help="measuring window per resolution")
+    p.add_argument("--warmup", type=positive_float, default=2.0, help="seconds before measuring")
+    p.add_argument("--chromium", default="/usr/bin/chromium")
+    p.set_defaults(func=measure)
+
+
+def measure(args) -> int:
     from playwright.sync_api import sync_playwright
 
     spacings = [None if s.strip() == "default" else float(s) for s in args.spacings.split(",")]
@@ -114,4 +121,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    import sys
+
+    from isotrack.cli import main
+
+    sys.exit(main(["view-measure", *sys.argv[1:]]))

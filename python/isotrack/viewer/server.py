@@ -604,7 +604,7 @@ def serve(scene="pool_mouse", model=None, host: str = "127.0.0.1", port: int = 8
 
 def register(subparsers) -> None:
     """Add `isotrack view` to the CLI's subparsers."""
-    from isotrack.cli import _positive_float, _positive_int
+    from isotrack.cliargs import positive_float, positive_int
 
     p = subparsers.add_parser("view", help="interactive viewer in the browser (SPH + isolines)")
     p.add_argument("--scene", default="pool_mouse",
@@ -613,10 +613,10 @@ def register(subparsers) -> None:
                    help="model file (.safetensors) to start with")
     p.add_argument("--models-dir", type=Path, default=None,
                    help="directory of model files the page may choose from")
-    p.add_argument("--spacing", type=_positive_float, default=None,
+    p.add_argument("--spacing", type=positive_float, default=None,
                    help="particle spacing d in metres (overrides the scene's resolution)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    p.add_argument("--port", type=_positive_int, default=8765, help="port (default 8765)")
+    p.add_argument("--port", type=positive_int, default=8765, help="port (default 8765)")
     p.set_defaults(func=_cmd_view)
 
 
