@@ -116,7 +116,7 @@ FRAME_MAX = 20_000
 #: the far wall and splashes (the initial column would flatter every surface stage).
 DEVELOPED_T = 0.5
 #: The most particles simulated to DEVELOPED_T directly (~20 s at 12k on two cores); larger
-#: frames refine such a developed frame k×k (below).
+#: frames fill such a developed frame's fluid region at spacing d/k (below).
 DEVELOP_MAX = 12_000
 
 
@@ -124,26 +124,32 @@ DEVELOP_MAX = 12_000
 def _developed_state(n: int) -> tuple[np.ndarray, np.ndarray, float, int]:
     """Positions, velocities, spacing and refinement k of a dam break with about ``n``
     particles at t = DEVELOPED_T. Up to DEVELOP_MAX particles it is simulated; beyond, a
-    dam break of about n/k² particles is simulated to DEVELOPED_T and every particle is
-    replaced by a k×k block at spacing d/k with its velocity (the splash geometry of the
-    coarse run, resolved at the fine spacing; simulating 0.5 s at 1M particles would take
-    hours: about 70 000 CFL steps)."""
+    dam break of about n/k² particles is simulated to DEVELOPED_T and its fluid region (the
+    inside, φ < 0, of its Zhu–Bridson level set) is filled with a lattice of spacing d/k,
+    each new particle taking the velocity of the nearest coarse one: the splash geometry of
+    the coarse run, resolved at the fine spacing, without gaps between the coarse particles
+    (simulating 0.5 s at 1M particles would take hours: about 70 000 CFL steps)."""
     k = max(1, int(np.ceil(np.sqrt(n / DEVELOP_MAX))))
     sim = dam_break(max(1, round(n / (k * k))))
     frames = int(np.ceil(DEVELOPED_T / sim.params["frame_dt"] - 1e-9))
     sim.step_frame(frames)
-    d = sim.params["d"]
+    p = sim.params
+    d = p["d"]
     x = np.array(sim.positions, dtype=np.float64)
     v = np.array(sim.velocities, dtype=np.float64)
     if k > 1:
-        off = ((np.arange(k) + 0.5) / k - 0.5) * d
-        grid = np.stack(np.meshgrid(off, off, indexing="xy"), -1).reshape(-1, 2)
-        x = (x[:, None, :] + grid[None, :, :]).reshape(-1, 2)
-        v = np.repeat(v, k * k, axis=0)
-        x0, y0, x1, y1 = sim.params["domain"]
-        eps = 1e-3 * d / k
-        x[:, 0] = np.clip(x[:, 0], x0 + eps, x1 - eps)
-        x[:, 1] = np.clip(x[:, 1], y0 + eps, y1 - eps)
+        import isotrack
+        from scipy.spatial import cKDTree
+
+        df = d / k
+        x0, y0, x1, y1 = p["domain"]
+        shape = (int((y1 - y0) / df), int((x1 - x0) / df))
+        origin = (x0 + 0.5 * df, y0 + 0.5 * df)  # lattice cell centres, as a scene fills
+        phi = isotrack.zhu_bridson_grid(x, p["radius"], p["R"], origin, df, shape)
+        j, i = np.nonzero(phi < 0)
+        fine = np.column_stack([origin[0] + i * df, origin[1] + j * df])
+        v = v[cKDTree(x).query(fine)[1]]
+        x = fine
     return x, v, d / k, k
 
 
@@ -658,8 +664,8 @@ def markdown(res: dict) -> str:
     L = [f"**Machine:** {m['cpu']}, {m['cores_usable']} usable cores, SIMD {m['simd_level']} "
          f"({' '.join(m['simd'])}); isotrack {m['isotrack']}, repeats {res['repeats']}.", ""]
     L += [f"Every section runs on a dam break after {DEVELOPED_T} s of simulated time "
-          f"(simulated directly up to {DEVELOP_MAX} particles; larger frames refine such a "
-          "developed frame k×k, the 'refined' column).", ""]
+          f"(simulated directly up to {DEVELOP_MAX} particles; larger frames fill such a "
+          "developed frame's fluid region at spacing d/k, k in the 'refined' column).", ""]
     L += ["| SPH (dam break) | N | refined | step | particle-steps/s |", "|---|---|---|---|---|"]
     L += [f"| | {r['n']} | {r.get('refined', 1)}×{r.get('refined', 1)} | "
           f"{_fmt(r['step_s'], 'ms')} | {r['particle_steps_per_s']:.3g} |" for r in res["sph"]]
