@@ -138,8 +138,9 @@ def _developed_state(n: int) -> tuple[np.ndarray, np.ndarray, float, int]:
     x = np.array(sim.positions, dtype=np.float64)
     v = np.array(sim.velocities, dtype=np.float64)
     if k > 1:
-        import isotrack
         from scipy.spatial import cKDTree
+
+        import isotrack
 
         df = d / k
         x0, y0, x1, y1 = p["domain"]
