@@ -495,14 +495,7 @@ pub unsafe extern "C" fn isotrack_isolines(
     n_lines: *mut usize,
 ) -> IsotrackStatus {
     guard(|| {
-        if n_points.is_null() {
-            return Err(null("n_points"));
-        }
-        if n_lines.is_null() {
-            return Err(null("n_lines"));
-        }
-        *n_points = 0;
-        *n_lines = 0;
+        zero_sizes(n_points, n_lines)?;
         let g = grid(origin_x, origin_y, dx, ny, nx)?;
         if field.is_null() {
             return Err(null("field"));
@@ -520,6 +513,22 @@ pub unsafe extern "C" fn isotrack_isolines(
             f,
         )
     })
+}
+
+/// The size outputs of the isoline functions: both required, 0 until the sizes are known.
+///
+/// # Safety
+/// `n_points` and `n_lines` are NULL or writable.
+unsafe fn zero_sizes(n_points: *mut usize, n_lines: *mut usize) -> Res {
+    if n_points.is_null() {
+        return Err(null("n_points"));
+    }
+    if n_lines.is_null() {
+        return Err(null("n_lines"));
+    }
+    *n_points = 0;
+    *n_lines = 0;
+    Ok(())
 }
 
 /// The isoline output protocol of [`isotrack_isolines`]: sizes always reported, nothing
@@ -730,14 +739,7 @@ pub unsafe extern "C" fn isotrack_tracker_isolines(
     n_lines: *mut usize,
 ) -> IsotrackStatus {
     guard(|| {
-        if n_points.is_null() {
-            return Err(null("n_points"));
-        }
-        if n_lines.is_null() {
-            return Err(null("n_lines"));
-        }
-        *n_points = 0;
-        *n_lines = 0;
+        zero_sizes(n_points, n_lines)?;
         let t = tracker.as_ref().ok_or_else(|| null("tracker"))?;
         let lines = match which {
             ISOTRACK_STAGE_TRUTH => t.last.truth.as_ref(),

@@ -202,7 +202,26 @@ mod tests {
     use super::*;
     use crate::levelset::{reconstruct_grid, zhu_bridson_grid, zhu_bridson_particles};
 
-    fn drop_and_pool() -> (Vec<[f32; 2]>, Vec<f32>, Vec<f32>, Vec<i32>) {
+    /// A pool and a drop, with made-up pressure, density and neighbor counts.
+    struct Sample {
+        x: Vec<[f32; 2]>,
+        p: Vec<f32>,
+        rho: Vec<f32>,
+        nb: Vec<i32>,
+    }
+
+    impl Sample {
+        fn particles(&self) -> FrameParticles<'_> {
+            FrameParticles {
+                positions: &self.x,
+                pressure: &self.p,
+                density: &self.rho,
+                neighbors: &self.nb,
+            }
+        }
+    }
+
+    fn drop_and_pool() -> Sample {
         let d = 0.02f32;
         let mut x = Vec::new();
         for j in 0..8 {
@@ -219,7 +238,7 @@ mod tests {
         let p = (0..n).map(|i| (i % 7) as f32 * 10.0).collect();
         let rho = (0..n).map(|i| 990.0 + (i % 5) as f32).collect();
         let nb = (0..n).map(|i| (i % 19) as i32).collect();
-        (x, p, rho, nb)
+        Sample { x, p, rho, nb }
     }
 
     fn settings() -> TrackerSettings {
@@ -238,13 +257,9 @@ mod tests {
 
     #[test]
     fn truth_stages_equal_the_separate_functions_bit_for_bit() {
-        let (x, p, rho, nb) = drop_and_pool();
-        let fp = FrameParticles {
-            positions: &x,
-            pressure: &p,
-            density: &rho,
-            neighbors: &nb,
-        };
+        let sample = drop_and_pool();
+        let x = &sample.x;
+        let fp = sample.particles();
         let s = settings();
         let tr = Tracker::new(s, None).unwrap();
         let all = Stages {
@@ -265,13 +280,9 @@ mod tests {
 
     #[test]
     fn given_values_equal_reconstruct_grid_and_minus_r_is_the_truth() {
-        let (x, p, rho, nb) = drop_and_pool();
-        let fp = FrameParticles {
-            positions: &x,
-            pressure: &p,
-            density: &rho,
-            neighbors: &nb,
-        };
+        let sample = drop_and_pool();
+        let x = &sample.x;
+        let fp = sample.particles();
         let s = settings();
         let tr = Tracker::new(s, None).unwrap();
         let pos: Vec<[f64; 2]> = x.iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
@@ -311,13 +322,9 @@ mod tests {
 
     #[test]
     fn features_are_stacked_by_name_and_unknown_names_refused() {
-        let (x, p, rho, nb) = drop_and_pool();
-        let fp = FrameParticles {
-            positions: &x,
-            pressure: &p,
-            density: &rho,
-            neighbors: &nb,
-        };
+        let sample = drop_and_pool();
+        let (x, rho, nb) = (&sample.x, &sample.rho, &sample.nb);
+        let fp = sample.particles();
         let names: Vec<String> = ["N", "x", "rho"].iter().map(|s| s.to_string()).collect();
         let f = frame_features(&fp, &names).unwrap();
         assert_eq!(&f[3..6], &[nb[1] as f32, x[1][0], rho[1]]);
@@ -327,13 +334,11 @@ mod tests {
 
     #[test]
     fn bad_frames_and_settings_are_named() {
-        let (x, p, rho, nb) = drop_and_pool();
+        let sample = drop_and_pool();
         let tr = Tracker::new(settings(), None).unwrap();
         let short = FrameParticles {
-            positions: &x,
-            pressure: &p[1..],
-            density: &rho,
-            neighbors: &nb,
+            pressure: &sample.p[1..],
+            ..sample.particles()
         };
         let st = Stages {
             phi: true,
@@ -346,25 +351,18 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("pressures"));
-        let mut xn = x.clone();
+        let mut xn = sample.x.clone();
         xn[3][1] = f32::NAN;
         let fp = FrameParticles {
             positions: &xn,
-            pressure: &p,
-            density: &rho,
-            neighbors: &nb,
+            ..sample.particles()
         };
         assert!(tr
             .frame(&fp, st, Values::Model)
             .unwrap_err()
             .to_string()
             .contains("particle 3"));
-        let fp = FrameParticles {
-            positions: &x,
-            pressure: &p,
-            density: &rho,
-            neighbors: &nb,
-        };
+        let fp = sample.particles();
         let learned = Stages {
             phi: false,
             truth: false,
