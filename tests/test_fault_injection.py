@@ -217,3 +217,18 @@ def test_train_killed_midway_resumes_to_the_same_model(tmp_path):
     csv_ref = ref.with_suffix(".loss.csv").read_text()
     csv_out = out.with_suffix(".loss.csv").read_text()
     assert csv_out == csv_ref
+
+
+def test_a_swallowed_sigterm_is_raised_again_at_the_next_unit_of_work():
+    # A SIGTERM that lands while Python runs a weakref/GC callback has its KeyboardInterrupt
+    # swallowed ("Exception ignored in ..."); the loops call check_interrupt to raise it again.
+    from isotrack.atomic import check_interrupt, stop_on_signals
+
+    with stop_on_signals():
+        check_interrupt()  # nothing pending
+        handler = signal.getsignal(signal.SIGTERM)
+        with pytest.raises(KeyboardInterrupt):
+            handler(signal.SIGTERM, None)  # the raise a callback would swallow
+        with pytest.raises(KeyboardInterrupt, match="signal 15"):
+            check_interrupt()
+    check_interrupt()  # cleared on the way out

@@ -54,12 +54,19 @@ def atomic_path(path: str | os.PathLike[str], keep_suffix: bool = False) -> Iter
         pass
 
 
+#: Signals received inside `stop_on_signals` (see `check_interrupt`).
+_PENDING: list[int] = []
+
+
 @contextmanager
 def stop_on_signals() -> Iterator[None]:
     """The one signal handler: SIGTERM unwinds like Ctrl-C (KeyboardInterrupt) while the
-    block runs, so every `atomic_path` on the way out removes its temporary file."""
+    block runs, so every `atomic_path` on the way out removes its temporary file. A signal
+    that lands while Python runs a weakref or GC callback has its exception swallowed
+    ("Exception ignored in ..."); it is remembered, and long loops call `check_interrupt`."""
 
     def handler(signum, frame):
+        _PENDING.append(signum)
         raise KeyboardInterrupt(f"signal {signum}")
 
     old = signal.signal(signal.SIGTERM, handler)
@@ -67,6 +74,14 @@ def stop_on_signals() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
+        _PENDING.clear()
+
+
+def check_interrupt() -> None:
+    """Raise KeyboardInterrupt if a signal arrived inside `stop_on_signals` whose exception
+    was swallowed (call it once per unit of work of a long loop)."""
+    if _PENDING:
+        raise KeyboardInterrupt(f"signal {_PENDING[-1]}")
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:

@@ -15,7 +15,7 @@ import h5py
 import numpy as np
 
 from . import Simulation, __version__, zhu_bridson_particles
-from .atomic import stop_on_signals
+from .atomic import check_interrupt, stop_on_signals
 from .progress import progress_bar
 
 FORMAT_VERSION = 1
@@ -90,6 +90,7 @@ def simulate_to_h5(
         with stop_on_signals(), progress_bar(f"simulate {sim.scene_name}", F, progress) as bar:
             bar.advance(start)
             for k in range(start, F):
+                check_interrupt()
                 if k > 0:
                     sim.step_frame()
                 _write_frame(f, k, sim, p)

@@ -59,7 +59,7 @@ import torch
 from torch import nn
 
 from . import modelfile
-from .atomic import atomic_path
+from .atomic import atomic_path, check_interrupt
 from .dataset import FEATURE_NAMES, dataset_info, feature_columns, load_split, lstm_sequences
 from .models import (
     ARCHS,
@@ -510,6 +510,7 @@ def train(
         bar = _Progress(progress, f"{arch}", epochs, min(start_epoch, epochs))
         try:
             for epoch in range(start_epoch + 1, epochs + 1):
+                check_interrupt()
                 if stopped:
                     break
                 model.train()
