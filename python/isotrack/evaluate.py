@@ -85,7 +85,7 @@ def constant_predictor(value: float, offset: float = 0.0, name=CONSTANT) -> Pred
     def predict(f, n=None):
         return np.full(f["phi"][: _frames(f, n)].shape, float(value))
 
-    return Predictor(name, predict, offset)
+    return Predictor(name, predict, offset, value=float(value))
 
 
 #: The offset search: the bracket (units of d), the coarse grid that finds the basin and the
@@ -159,7 +159,6 @@ def fit_baselines(runs, d: float, max_frames=12, frame_span=600) -> list[Predict
     const.offset = fit_offset(runs, const.predict, d, max_frames, frame_span)
     exact = ground_truth_predictor()
     exact.offset = fit_offset(runs, exact.predict, d, max_frames, frame_span)
-    const.value = value
     return [const, exact]
 
 
