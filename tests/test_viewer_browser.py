@@ -124,8 +124,12 @@ def test_page_loads_and_draws_particles_where_the_server_has_them(page, live):
 
 def test_mouse_drag_across_the_pool_moves_the_particles_near_it(page, live):
     time.sleep(0.5)
+    # Control: the same particles over the same wall time without a drag. The control is the
+    # pool itself rather than a far region, because a drag toward a wall piles water up there.
+    rest = session_state(live)
+    time.sleep(1.5)
     before = session_state(live)
-    p0, v0 = np.array(before["positions"]), np.array(before["velocities"])
+    p_rest, p0, v0 = np.array(rest["positions"]), np.array(before["positions"]), np.array(before["velocities"])
     y = 0.16
     near = (np.abs(p0[:, 1] - y) < 0.08) & (p0[:, 0] > 0.4) & (p0[:, 0] < 1.4)
     assert near.sum() > 100
@@ -139,18 +143,19 @@ def test_mouse_drag_across_the_pool_moves_the_particles_near_it(page, live):
     page.mouse.up()
     time.sleep(0.3)
     after = session_state(live)
-    assert after["frame"] > before["frame"] and after["max_active"] > 0
+    assert after["frame"] > before["frame"] > rest["frame"] and after["max_active"] > 0
     p1 = np.array(after["positions"])
     assert stats(page)["dragsSent"] >= 10
     speed0 = np.linalg.norm(v0[near], axis=1).mean()
     moved = np.linalg.norm(p1[near] - p0[near], axis=1).mean()
     moved_x = (p1[near, 0] - p0[near, 0]).mean()
-    far = p0[:, 0] > 1.85  # beyond the end of the drag (and its radius)
-    moved_far = np.linalg.norm(p1[far] - p0[far], axis=1).mean()
+    moved_at_rest = np.linalg.norm(p0[near] - p_rest[near], axis=1).mean()
     assert speed0 < 0.2, f"the pool was not settled before the drag ({speed0:.3f} m/s)"
-    # measured: near 0.16-0.21 m (x 0.15-0.20 m), far 0.02-0.03 m
+    # measured: near 0.22-0.23 m (x the same), at rest 0.002 m over the same 1.5 s
     assert moved > 0.05 and moved_x > 0.03, f"particles near the drag moved only {moved:.4f} m"
-    assert moved > 3 * moved_far, "the drag, not the pool as a whole, moved them"
+    assert moved > 3 * moved_at_rest, (
+        f"the drag moved them {moved:.4f} m, no more than the pool moves at rest ({moved_at_rest:.4f} m)"
+    )
 
 
 def test_toggles_hide_and_show_each_isoline(page):
