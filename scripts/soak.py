@@ -67,14 +67,14 @@ class Sweep:
 
 def soak(scene: str, steps: int, factor: float, samples: int, warmup: int, seed: int = 0) -> dict:
     base = isotrack.Simulation.from_scene(scene)
-    d0 = base.params["d"]
+    d0 = base.params.d
     del base
     sim = isotrack.Simulation.from_scene(scene, spacing=d0 / math.sqrt(factor), seed=seed)
     p = sim.params
     n = len(sim)
-    x0, y0, x1, y1 = p["domain"]
+    x0, y0, x1, y1 = p.domain
     radius = 0.1 * min(x1 - x0, y1 - y0)
-    sweep = Sweep(p["domain"], p["drag_speed_cap"], margin=radius)
+    sweep = Sweep(p.domain, p.drag_speed_cap, margin=radius)
     every = max(1, steps // samples)
     warmup = min(warmup, steps // 2)
     rss_warm = None
@@ -83,7 +83,7 @@ def soak(scene: str, steps: int, factor: float, samples: int, warmup: int, seed:
     t0 = time.perf_counter()
     fail = []
     for k in range(1, steps + 1):
-        sim.set_drag(*sweep.advance(max(p["last_dt"], 0.0) if k > 1 else 0.0))
+        sim.set_drag(*sweep.advance(max(sim.last_dt, 0.0) if k > 1 else 0.0))
         sim.step()
         p = sim.params
         if k % every == 0 or k == steps:
@@ -93,7 +93,7 @@ def soak(scene: str, steps: int, factor: float, samples: int, warmup: int, seed:
             out = int(np.count_nonzero((pos[:, 0] < x0) | (pos[:, 0] > x1)
                                        | (pos[:, 1] < y0) | (pos[:, 1] > y1)))
             interior = sim.neighbors >= INTERIOR_NEIGHBORS
-            rel = np.abs(sim.density[interior] / p["rho0"] - 1.0)
+            rel = np.abs(sim.density[interior] / p.rho0 - 1.0)
             err = float(np.mean(rel)) if rel.size else 0.0
             key = "density_err" if k >= warmup else "startup_err"
             worst[key] = max(worst[key], err)
@@ -117,7 +117,7 @@ def soak(scene: str, steps: int, factor: float, samples: int, warmup: int, seed:
     if growth >= RSS_LIMIT:
         fail.append(f"RSS grew {growth:.1%}")
     return {
-        "scene": scene, "particles": n, "d": p["d"], "steps": k, "sim_time": sim.time,
+        "scene": scene, "particles": n, "d": p.d, "steps": k, "sim_time": sim.time,
         "wall_s": wall, "ms_per_step": 1e3 * wall / k, "density_err": worst["density_err"],
         "startup_err": worst["startup_err"], "warmup": warmup,
         "outside": worst["outside"], "nonfinite": worst["nonfinite"],

@@ -24,11 +24,11 @@ def main(model_path: str) -> None:
 
         def separate(sim=sim, p=p, origin=origin, dx=dx, shape=shape):
             pos = sim.positions
-            phi = isotrack.zhu_bridson_particles(pos, p["radius"], p["R"])
+            phi = isotrack.zhu_bridson_particles(pos, p.radius, p.r_zb)
             truth = isotrack.isolines(
-                isotrack.zhu_bridson_grid(pos, p["radius"], p["R"], origin, dx, shape), origin, dx)
-            field = isotrack.reconstruct_grid(pos, model.predict(sim), p["radius"], p["R"], origin, dx,
-                                              shape, offset=model.offset_c)
+                isotrack.zhu_bridson_grid(pos, p.radius, p.r_zb, origin, dx, shape), origin, dx)
+            field = isotrack.reconstruct_grid(pos, model.predict(sim), p.radius, p.r_zb, origin, dx,
+                                              shape, offset_c=model.offset_c)
             return phi, truth, isotrack.isolines(field, origin, dx)
 
         def tracked(sim=sim, tr=tr):

@@ -22,7 +22,7 @@ import isotrack
 import numpy as np
 import pytest
 from conftest import TINY_SCENE
-from isotrack.modelfile import expected_shapes, save_model
+from isotrack.modelfile import save_model
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = ROOT / "docs" / "bad_input.md"
@@ -120,7 +120,8 @@ def d(tmp_path_factory) -> Path:
     _replace_same_length(good, d / "dupfeat.safetensors", b'\\"N\\"]', b'\\"x\\"]')
     _replace_same_length(good, d / "wrongformat.safetensors", b"isotrack-model", b"isotrack-mode1")
     _replace_same_length(good, d / "badshape.safetensors", b'"shape":[64,5]', b'"shape":[5,64]')
-    lstm_shapes = expected_shapes("lstm", [6, 4, 1])
+    lstm_shapes = {"lstm.weight_ih_l0": (16, 6), "lstm.weight_hh_l0": (16, 4), "lstm.bias_ih_l0": (16,),
+                   "lstm.bias_hh_l0": (16,), "head.weight": (1, 4), "head.bias": (1,)}
     _save(d / "lstm.safetensors", arch="lstm", sizes=(6, 4, 1), activation="none",
           tensors={k: np.zeros(s) for k, s in lstm_shapes.items()}, hidden_size=4, window=3)
     for sub, src in (("goodmodels", "good.safetensors"), ("badmodels", "mtrunc.safetensors")):
@@ -299,26 +300,45 @@ API_CASES = {
                                           _model(d).predict(FEAT.astype(np.float64)[:, :])),
                                lambda out: _same(out[0], out[1])),
     # model files
+    # the tracker, baselines, simulations from a state, run-file parameters
+    "tracker-dx-zero": (lambda d: isotrack.Tracker(_sim().params, dx_factor=0.0),
+                        (ValueError, r"dx_factor must be a positive finite number \(the grid spacing in units of d\), got 0\.0")),
+    "tracker-model-path": (lambda d: isotrack.Tracker(_sim().params, model=str(d / "good.safetensors")),
+                           (TypeError, r"model must be an isotrack\.Model, got str")),
+    "tracker-nan-phi-hat": (lambda d: isotrack.Tracker(_sim().params).frame(_sim(), phi_hat=np.full(len(_sim()), np.nan)),
+                            (ValueError, r"phi_hat must be finite; element \(0,\) is nan")),
+    "constant-nan": (lambda d: isotrack.constant_model(float("nan")),
+                     (ValueError, r"value must be finite, got nan")),
+    "constant-like-path": (lambda d: isotrack.constant_model(0.0, like="m.safetensors"),
+                           (TypeError, r"like must be an isotrack\.Model, got str")),
+    "from-state-shape-mismatch": (lambda d: isotrack.Simulation.from_state("dam_break", np.full((3, 2), 0.1),
+                                                                           np.zeros((2, 2))),
+                                  (ValueError, r"velocities have shape \(2, 2\) for positions of shape \(3, 2\)")),
+    "from-state-outside": (lambda d: isotrack.Simulation.from_state("dam_break", np.array([[-5.0, 0.1]]),
+                                                                    np.zeros((1, 2))),
+                           (ValueError, r"particle 0 at \(-5, 0\.1\) is outside the domain")),
+    "params-old-run-file": (lambda d: isotrack.Params.from_attrs({"d": 0.02, "format_version": 1}),
+                            (ValueError, r"the run file \(format 1\) lacks the parameters .*simulate it again")),
     "model-missing": (lambda d: isotrack.load_model(d / "nope.safetensors"),
                       (FileNotFoundError, r"model file not found")),
     "model-directory": (lambda d: isotrack.load_model(d), (FileNotFoundError, r"not found")),
     "model-empty-file": (lambda d: _model(d, "mempty"),
-                         (ValueError, r"model: not a readable safetensors model file")),
+                         (ValueError, r"model: file is truncated or not a safetensors file \(0 bytes\)")),
     "model-truncated-header": (lambda d: _model(d, "mtrunc8"),
-                               (ValueError, r"not a readable safetensors model file")),
+                               (ValueError, r"file is truncated or not a safetensors file \(6 bytes\)")),
     "model-truncated": (lambda d: _model(d, "mtrunc"),
-                        (ValueError, r"not a readable safetensors model file")),
+                        (ValueError, r"file is truncated \(tensor `layers\.\d+\.weight` ends at byte \d+")),
     "model-garbage": (lambda d: _model(d, "mgarbage"),
-                      (ValueError, r"not a readable safetensors model file")),
+                      (ValueError, r"file is truncated or corrupt \(header claims \d+ bytes")),
     "model-future-version": (lambda d: _model(d, "future"),
                              (ValueError, r"model file version 7 is newer than this isotrack "
                                           r"supports \(1\)")),
     "model-wrong-feature": (lambda d: _model(d, "wrongfeat"),
-                            (ValueError, r"unknown feature `rh0`")),
+                            (ValueError, r"unknown feature name `rh0`")),
     "model-duplicate-feature": (lambda d: _model(d, "dupfeat"),
                                 (ValueError, r"duplicate feature")),
     "model-wrong-format-tag": (lambda d: _model(d, "wrongformat"),
-                               (ValueError, r"format is `isotrack-mode1`")),
+                               (ValueError, r"format tag .*isotrack-mode1")),
     "model-wrong-tensor-shape": (lambda d: _model(d, "badshape"),
                                  (ValueError, r"tensor `layers.0.weight` has shape \[5, 64\]")),
     "model-lstm-native": (lambda d: _model(d, "lstm"),
@@ -418,6 +438,12 @@ def test_api_row(d, case):
 # id -> (arguments with {d} for the fixture folder, stderr regex after "isotrack: error: ")
 CLI_CASES = {
     "cli-no-command": ("", r"the following arguments are required: COMMAND"),
+    "cli-demo-frames-zero": ("demo --frames 0 --out {d}/sub/demo",
+                             r"--frames: expected a positive integer, got '0'"),
+    "cli-view-measure-bad-spacing": ("view-measure --spacings 0.01,abc",
+                                     r"--spacings: expected comma-separated positive spacings"),
+    "cli-view-measure-seconds-zero": ("view-measure --seconds 0",
+                                      r"--seconds: expected a positive number, got '0'"),
     "cli-unknown-command": ("frobnicate", r"invalid choice: 'frobnicate'"),
     "cli-simulate-frames-zero": ("simulate {d}/tiny.toml --frames 0 --out {d}/sub/x.h5",
                                  r"--frames: expected a positive integer, got '0'"),
@@ -508,7 +534,7 @@ CLI_CASES = {
     "cli-export-future-model": ("export {d}/future.safetensors --out {d}/sub/m.onnx",
                                 r"version 7 is newer than this isotrack supports"),
     "cli-export-wrong-feature": ("export {d}/wrongfeat.safetensors --out {d}/sub/m.onnx",
-                                 r"unknown feature name\(s\) \['rh0'\]"),
+                                 r"unknown feature name `rh0`"),
     "cli-export-missing-model": ("export {d}/nope.safetensors --out {d}/sub/m.onnx",
                                  r"does not exist"),
     "cli-export-unknown-format": ("export {d}/good.safetensors --format tflite",

@@ -66,14 +66,14 @@ def test_minus_r_constant_through_the_centroid_pipeline_is_exactly_zhu_bridson()
     # this constant reproduces the ground truth exactly without learning anything.
     sim = isotrack.Simulation.from_scene("dam_break")
     sim.step_frame(3)
-    r = sim.params["radius"]
+    r = sim.params.radius
     lines = track(sim, isotrack.constant_model(-r), dx_factor=0.5)
     truth = ground_truth_isolines(sim, dx_factor=0.5)
-    mean, haus = isoline_distance(lines, truth, sim.params["d"])
+    mean, haus = isoline_distance(lines, truth, sim.params.d)
     assert mean < 1e-4 and haus < 1e-3  # the model's float32 output rounds −r
     # ... and a constant far from −r does not: the metric can fail.
-    far = track(sim, isotrack.constant_model(-r + 0.8 * sim.params["d"]), dx_factor=0.5)
-    assert isoline_distance(far, truth, sim.params["d"])[0] > 0.5
+    far = track(sim, isotrack.constant_model(-r + 0.8 * sim.params.d), dx_factor=0.5)
+    assert isoline_distance(far, truth, sim.params.d)[0] > 0.5
 
 
 def test_offset_search_is_continuous_to_a_thousandth_of_d():
@@ -89,7 +89,7 @@ def test_fitted_baselines_constant_is_best_and_exact_has_zero_rmse(runs, tmp_pat
     assert const.name == "constant" and exact.name == "exact"
     assert -0.5 * d < const.value < 0  # the mean φ_i lies between −r and 0
     # Only value + c enters the reconstruction; fitted, it reproduces ZB to 0.01 d or better.
-    assert abs(const.value + const.offset + 0.5 * d) < 0.02 * d
+    assert abs(const.value + const.offset_c + 0.5 * d) < 0.02 * d
     s = evaluate_scene(runs["falling_water"], [const, exact,
                                                constant_predictor(const.value, 0.0, "raw")],
                        tmp_path, animate=False, progress=False)

@@ -3,6 +3,7 @@ check them against the Python package on a real simulation frame."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import re
@@ -130,7 +131,7 @@ def test_example_matches_python(programs, frame):
 
     field = isotrack.reconstruct_grid(
         fr["positions"], phi, fr["radius"], fr["R"], fr["origin"], fr["dx"], fr["shape"],
-        offset=model.offset_c,
+        offset_c=model.offset_c,
     )
     ref = isotrack.isolines(field, fr["origin"], fr["dx"])
     assert len(ref) > 0
@@ -170,12 +171,14 @@ def test_tracker_through_the_c_abi_matches_the_python_tracker(programs, frame):
     assert r.returncode == 0, r.stderr
     got = _parse_tracker(r.stdout)
     x = fr["features"]
+    p = isotrack.Simulation.from_scene("dam_break").params
+    params = dataclasses.replace(
+        p, d=fr["d"], radius=fr["radius"], r_zb=fr["R"],
+        domain=(*fr["origin"], fr["origin"][0] + (fr["shape"][1] - 1) * fr["dx"],
+                fr["origin"][1] + (fr["shape"][0] - 1) * fr["dx"]))
     particles = isotrack.tracker.Frame(
         positions=np.ascontiguousarray(x[:, :2]), pressure=x[:, 2], density=x[:, 3],
-        neighbors=x[:, 4].astype(np.int32), params={})
-    params = {"d": fr["d"], "radius": fr["radius"], "R": fr["R"],
-              "domain": (*fr["origin"], fr["origin"][0] + (fr["shape"][1] - 1) * fr["dx"],
-                         fr["origin"][1] + (fr["shape"][0] - 1) * fr["dx"])}
+        neighbors=x[:, 4].astype(np.int32), params=params)
     tr = isotrack.Tracker(params, isotrack.load_model(model_path), dx_factor=fr["dx"] / fr["d"])
     assert tr.grid[2] == tuple(fr["shape"])
     want = tr.frame(particles)

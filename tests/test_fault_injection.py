@@ -22,6 +22,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from isotrack.simulate import FORMAT_VERSION
 
 # Long enough that the kill lands midway with margin (a frame of this run takes a few ms).
 SIM_FRAMES = 1000
@@ -124,7 +125,8 @@ def _fake_run(path: Path, frames: int, n: int) -> None:
             f[k] = rng.random((frames, n), dtype=np.float32)
         f["neighbors"] = rng.integers(0, 30, (frames, n), dtype=np.int32)
         f["time"] = np.arange(frames) / 60.0
-        f.attrs.update({"scene": "fake", "frames": frames, "frames_completed": frames, "d": 0.02})
+        f.attrs.update({"scene": "fake", "frames": frames, "frames_completed": frames, "d": 0.02,
+                        "format_version": FORMAT_VERSION})
 
 
 def _dataset_complete(path: Path, samples: int) -> None:

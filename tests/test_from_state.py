@@ -60,13 +60,13 @@ def test_bench_frames_are_a_developed_flow_refined_beyond_the_simulated_size(mon
     assert coarse.bench_refined == 1 and fine.bench_refined == 2
     # The coarse fluid region filled at half the spacing: about four times the particles.
     assert 3.0 * len(coarse) < len(fine) < 5.0 * len(coarse)
-    assert fine.params["d"] == pytest.approx(coarse.params["d"] / 2)
+    assert fine.params.d == pytest.approx(coarse.params.d / 2)
     # No gaps inside the fluid: nearly every fine particle has a full neighborhood (the
     # coarse particles' own k×k blocks would leave seams of missing neighbors).
     interior = np.median(fine.neighbors)
     assert interior >= 18, interior
     # After 0.5 s the surge has crossed the 2 m tank: the initial 0.6 m column would not.
-    x0, _, x1, _ = coarse.params["domain"]
+    x0, _, x1, _ = coarse.params.domain
     assert coarse.positions[:, 0].max() > x0 + 0.9 * (x1 - x0)
     # The refined frame keeps the coarse one's shape: its centroid and its extent.
     np.testing.assert_allclose(fine.positions.mean(0), coarse.positions.mean(0), atol=0.02)

@@ -11,9 +11,9 @@ from isotrack.scenes import scene_text, with_kernel
 
 
 def test_default_is_wendland_and_muller_is_selectable():
-    assert isotrack.Simulation.from_scene("dam_break").params["kernel"] == "wendland"
+    assert isotrack.Simulation.from_scene("dam_break").params.kernel == "wendland"
     m = isotrack.Simulation.from_scene("dam_break", kernel="muller")
-    assert m.params["kernel"] == "muller"
+    assert m.params.kernel == "muller"
     w = isotrack.Simulation.from_scene("dam_break")
     m.step_frame(3)
     w.step_frame(3)

@@ -108,7 +108,7 @@ def test_centroid_reconstruction_with_minus_r_equals_zhu_bridson():
     m = isotrack.reconstruct_grid(pts, np.full(len(pts), -RAD), RAD, R, origin, dx, shape)
     assert np.abs(m - zb).max() <= 1e-12
     soft = isotrack.reconstruct_grid(pts, np.full(len(pts), -RAD), RAD, R, origin, dx, shape,
-                                     offset=-0.175 * D, method="softmin")
+                                     offset_c=-0.175 * D, method="softmin")
     inside_zb, inside_soft = zb < 0, soft < 0
     iou = (inside_zb & inside_soft).sum() / (inside_zb | inside_soft).sum()
     assert iou > 0.9

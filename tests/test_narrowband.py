@@ -20,7 +20,7 @@ def hausdorff(a, b, d):
 def test_narrowband_isolines_equal_full_grid(scene):
     sim = isotrack.Simulation.from_scene(scene)
     p = sim.params
-    d, R, r = p["d"], p["R"], p["radius"]
+    d, R, r = p.d, p.r_zb, p.radius
     origin, dx, shape = isotrack.Tracker(p).grid
     for frame in (0, 40, 120):
         while sim.frame < frame:
@@ -45,11 +45,11 @@ def test_narrowband_isolines_equal_full_grid(scene):
         # The learned reconstruction M (values = ground-truth φ, c = −0.25 d) as well.
         c = -0.25 * d
         fm = isotrack.reconstruct_grid(pos, phi, r, R, origin, dx, shape, c)
-        nm, _ = narrowband_grid(pos, gates["phi"], R, origin, dx, shape, values=phi, offset=c)
+        nm, _ = narrowband_grid(pos, gates["phi"], R, origin, dx, shape, values=phi, offset_c=c)
         full_m = isotrack.isolines(fm, origin, dx)
         h = hausdorff(full_m, isotrack.isolines(nm, origin, dx), d)
         assert h <= 0.05, (scene, frame, "M", h)
-        tm, _ = narrowband_isolines(pos, gates["phi"], R, origin, dx, shape, values=phi, offset=c)
+        tm, _ = narrowband_isolines(pos, gates["phi"], R, origin, dx, shape, values=phi, offset_c=c)
         assert hausdorff(full_m, tm, d) <= 0.05, (scene, frame, "M tiles")
 
 
@@ -63,10 +63,10 @@ def test_tiled_band_work_grows_with_the_surface_not_the_area():
         origin, dx, shape = isotrack.Tracker(p).grid
         pos = np.array(sim.positions, dtype=np.float64)
         near = surface_gate("neighbors", neighbors=sim.neighbors)
-        lines, info = narrowband_isolines(pos, near, p["R"], origin, dx, shape, radius=p["radius"])
-        full = isotrack.isolines(isotrack.zhu_bridson_grid(pos, p["radius"], p["R"], origin, dx,
+        lines, info = narrowband_isolines(pos, near, p.r_zb, origin, dx, shape, radius=p.radius)
+        full = isotrack.isolines(isotrack.zhu_bridson_grid(pos, p.radius, p.r_zb, origin, dx,
                                                           shape), origin, dx)
-        assert hausdorff(full, lines, p["d"]) <= 0.05
+        assert hausdorff(full, lines, p.d) <= 0.05
         work.append((info["nodes"], shape[0] * shape[1], info["indexed"], len(pos)))
     (b0, g0, i0, n0), (b1, g1, i1, n1) = work
     assert g1 / g0 > 12  # 16x the particles: about 16x the grid
@@ -84,12 +84,12 @@ def test_band_is_a_small_fraction_of_the_grid_at_larger_sizes():
         pos = np.array(sim.positions, dtype=np.float64)
         # The φ gate (ground-truth φ standing in for φ̂). The neighbor-count gate is not
         # used here: on the initial lattice every interior particle has N = 20 < 22.
-        phi = isotrack.zhu_bridson_particles(pos, p["radius"], p["R"])
-        near = surface_gate("phi", phi=phi, neighbors=sim.neighbors, d=p["d"])
-        f, info = narrowband_grid(pos, near, p["R"], origin, dx, shape, radius=p["radius"])
-        full = isotrack.zhu_bridson_grid(pos, p["radius"], p["R"], origin, dx, shape)
+        phi = isotrack.zhu_bridson_particles(pos, p.radius, p.r_zb)
+        near = surface_gate("phi", phi=phi, neighbors=sim.neighbors, d=p.d)
+        f, info = narrowband_grid(pos, near, p.r_zb, origin, dx, shape, radius=p.radius)
+        full = isotrack.zhu_bridson_grid(pos, p.radius, p.r_zb, origin, dx, shape)
         assert hausdorff(isotrack.isolines(full, origin, dx),
-                         isotrack.isolines(f, origin, dx), p["d"]) <= 0.05
+                         isotrack.isolines(f, origin, dx), p.d) <= 0.05
         fracs.append(info["band_nodes"] / info["nodes"])
     # Jittered interior particles whose φ crosses the threshold add scattered band disks, so
     # the fraction does not yet fall like 1/√N here (see the bench's narrow-band section).

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -63,7 +64,7 @@ def test_live_drag_pushes_particles_near_it():
 
 def test_drag_speed_is_capped_so_a_fast_drag_cannot_blow_up():
     sim = isotrack.Simulation.from_scene("pool_mouse")
-    cap = sim.params["drag_speed_cap"]
+    cap = sim.params.drag_speed_cap
     for k in range(20):
         sim.set_drag(0.1 if k % 2 else 1.9, 0.15, radius=0.15)  # ~100 m/s requested
         sim.step_frame()
@@ -114,10 +115,10 @@ def test_hdf5_layout_matches_the_contract(tmp_path):
         for k in ("density", "pressure", "phi"):
             assert f[k].shape == (3, n) and f[k].dtype == np.float32
         assert f["neighbors"].dtype == np.int32 and f["time"].dtype == np.float64
-        for key in ("scene", "scene_toml", "seed", "d", "h", "R", "radius", "mass", "rho0", "k",
-                    "mu", "dt", "frame_dt", "domain", "frames_completed", "isotrack_version",
-                    "format_version"):
+        for key in ("scene", "scene_toml", "seed", "dt", "frames_completed", "isotrack_version",
+                    "format_version", *(fl.name for fl in dataclasses.fields(isotrack.Params))):
             assert key in f.attrs, key
+        assert isotrack.tracker.read_frame(f, 0).params == isotrack.Simulation.from_scene("bunny").params
         assert np.allclose(f["time"][:], np.arange(3) * f.attrs["frame_dt"])
         assert (f["phi"][:] < 0).all()
 

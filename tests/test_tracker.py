@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import isotrack
 import numpy as np
 import pytest
@@ -28,16 +30,16 @@ def test_every_stage_equals_the_separate_functions(sim, tmp_path):
     out = tr.frame(sim, fields=True)
     p = sim.params
     origin, dx, shape = tr.grid
-    assert dx == DX_FACTOR * p["d"] and (origin, shape) == domain_grid(p["domain"], dx)
+    assert dx == DX_FACTOR * p.d and (origin, shape) == domain_grid(p.domain, dx)
     np.testing.assert_array_equal(out.phi, isotrack.zhu_bridson_particles(sim.positions,
-                                                                          p["radius"], p["R"]))
-    gt = isotrack.zhu_bridson_grid(sim.positions, p["radius"], p["R"], origin, dx, shape)
+                                                                          p.radius, p.r_zb))
+    gt = isotrack.zhu_bridson_grid(sim.positions, p.radius, p.r_zb, origin, dx, shape)
     np.testing.assert_array_equal(out.truth_field, gt)
     _same_lines(out.truth, isotrack.isolines(gt, origin, dx))
     phi_hat = model.predict(sim)
     np.testing.assert_array_equal(out.phi_hat, phi_hat.astype(np.float64))
-    lf = isotrack.reconstruct_grid(sim.positions, phi_hat, p["radius"], p["R"], origin, dx,
-                                   shape, offset=model.offset_c)
+    lf = isotrack.reconstruct_grid(sim.positions, phi_hat, p.radius, p.r_zb, origin, dx,
+                                   shape, offset_c=model.offset_c)
     np.testing.assert_array_equal(out.learned_field, lf)
     _same_lines(out.learned, isotrack.isolines(lf, origin, dx))
     assert set(out.times) >= {"index", "phi", "truth_grid", "inference", "reconstruct"}
@@ -52,21 +54,21 @@ def test_given_values_and_a_frame_read_from_a_file(sim, tmp_path):
         fr = read_frame(f, 2)
     tr = isotrack.Tracker(fr.params)
     vals = fr.phi.astype(np.float64)
-    out = tr.frame(fr, phi=False, truth=False, fields=True, phi_hat=vals, offset=-0.005)
+    out = tr.frame(fr, phi=False, truth=False, fields=True, phi_hat=vals, offset_c=-0.005)
     p = fr.params
     origin, dx, shape = tr.grid
-    want = isotrack.reconstruct_grid(fr.positions, vals, p["radius"], p["R"], origin, dx, shape,
-                                     offset=-0.005)
+    want = isotrack.reconstruct_grid(fr.positions, vals, p.radius, p.r_zb, origin, dx, shape,
+                                     offset_c=-0.005)
     np.testing.assert_array_equal(out.learned_field, want)
     assert out.truth is None and out.phi is None
     # −r through the centroid reconstruction is the ground truth itself.
-    minus_r = np.full(len(fr.positions), -p["radius"])
-    both = tr.frame(fr, phi=False, phi_hat=minus_r, offset=0.0)
+    minus_r = np.full(len(fr.positions), -p.radius)
+    both = tr.frame(fr, phi=False, phi_hat=minus_r, offset_c=0.0)
     _same_lines(both.learned, both.truth)
 
 
 def test_track_and_ground_truth_isolines_go_through_the_tracker(sim):
-    c = isotrack.constant_model(-sim.params["radius"])
+    c = isotrack.constant_model(-sim.params.radius)
     _same_lines(isotrack.track(sim, c), isotrack.Tracker(sim.params, c).frame(sim).learned)
 
 
@@ -76,12 +78,12 @@ def test_bad_input_is_named(sim):
         tr.frame(sim, learned=True)
     with pytest.raises(ValueError, match="phi_hat has"):
         tr.frame(sim, phi_hat=np.zeros(3))
-    with pytest.raises(ValueError, match="offset must be finite"):
-        tr.frame(sim, phi_hat=np.zeros(len(sim)), offset=float("nan"))
+    with pytest.raises(ValueError, match="offset_c must be finite"):
+        tr.frame(sim, phi_hat=np.zeros(len(sim)), offset_c=float("nan"))
     with pytest.raises(TypeError, match="isotrack.Model"):
         isotrack.Tracker(sim.params, model="proposed.safetensors")
     with pytest.raises(ValueError, match="dx_factor"):
         isotrack.Tracker(sim.params, dx_factor=0.0)
-    bad = dict(sim.params, R=-1.0)
+    bad = dataclasses.replace(sim.params, r_zb=-1.0)
     with pytest.raises(ValueError, match="R must be"):
         isotrack.Tracker(bad)

@@ -43,9 +43,9 @@ def frame_from_scene(scene: str = "dam_break", frames: int = 20, spacing: float 
     return {
         "features": np.ascontiguousarray(sim.features(FEATURES), dtype=np.float32),
         "positions": np.ascontiguousarray(sim.positions, dtype=np.float64),
-        "R": float(p["R"]),
-        "radius": float(p["radius"]),
-        "d": float(p["d"]),
+        "R": float(p.r_zb),
+        "radius": float(p.radius),
+        "d": float(p.d),
         "origin": (float(x0), float(y0)),
         "dx": float(dx),
         "shape": shape,

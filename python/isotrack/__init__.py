@@ -13,6 +13,7 @@ import numpy as np
 
 from . import _core
 from ._arrays import float_array, grid_args, length, positions_array
+from .params import Params
 from .scenes import builtin_names, scene_text, with_kernel
 
 __version__ = _core.__version__
@@ -22,6 +23,7 @@ MAX_GRID_NODES = _core.MAX_GRID_NODES
 __all__ = [
     "FEATURES",
     "Model",
+    "Params",
     "Simulation",
     "Tracker",
     "builtin_names",
@@ -69,12 +71,12 @@ def zhu_bridson_grid(positions, radius, R, origin, dx, shape) -> np.ndarray:
 
 
 def reconstruct_grid(
-    positions, phi_particles, radius, R, origin, dx, shape, offset=0.0, method="centroid", tau=None
+    positions, phi_particles, radius, R, origin, dx, shape, offset_c=0.0, method="centroid", tau=None
 ) -> np.ndarray:
     """Level set on a grid from per-particle values (the reconstruction M of design.md §6).
 
-    method "centroid": φ(x) = |x − x̄(x)| + Σ w_i(x)(φ̂_i + offset) (exactly Zhu–Bridson when
-    φ̂ ≡ −radius and offset = 0); "softmin": −τ log Σ exp(−(|x − x_i| + φ̂_i + offset)/τ),
+    method "centroid": φ(x) = |x − x̄(x)| + Σ w_i(x)(φ̂_i + offset_c) (exactly Zhu–Bridson when
+    φ̂ ≡ −radius and offset_c = 0); "softmin": −τ log Σ exp(−(|x − x_i| + φ̂_i + offset_c)/τ),
     τ = radius/2 by default (0.25 d at the default radius). Lengths in metres.
     """
     pos = positions_array(positions)
@@ -83,9 +85,9 @@ def reconstruct_grid(
         raise ValueError(f"phi_particles has {phi.shape[0]} values for {pos.shape[0]} particles")
     rad = length(radius, "radius")
     t = 0.5 * rad if tau is None else length(tau, "tau")
-    off = float(offset)
+    off = float(offset_c)
     if not np.isfinite(off):
-        raise ValueError("offset must be finite")
+        raise ValueError("offset_c must be finite")
     if method not in ("centroid", "softmin"):
         raise ValueError(f"method must be 'centroid' or 'softmin', got {method!r}")
     o, d, s = grid_args(origin, dx, shape)
@@ -144,6 +146,11 @@ class Simulation(_core.Simulation):
             raise ValueError(f"velocities have shape {v.shape} for positions of shape {x.shape}")
         return cls(scene_text(scene), spacing, 0, x, v)
 
+    @property
+    def params(self) -> Params:
+        """The simulation's physical and level-set parameters (SI units)."""
+        return Params.from_core(self._params)
+
     def features(self, names=FEATURES) -> np.ndarray:
         """(N, len(names)) float32 model inputs of the current frame, columns in `names` order."""
         return frame_features(self.positions, self.pressure, self.density, self.neighbors, names)
@@ -151,7 +158,7 @@ class Simulation(_core.Simulation):
     def phi(self) -> np.ndarray:
         """Ground-truth Zhu–Bridson φ_i of the current frame, (N,) float64, metres."""
         p = self.params
-        return zhu_bridson_particles(self.positions, p["radius"], p["R"])
+        return zhu_bridson_particles(self.positions, p.radius, p.r_zb)
 
 
 def frame_features(positions, pressure, density, neighbors, names=FEATURES) -> np.ndarray:

@@ -105,7 +105,7 @@ def dam_break(n: int, seed: int = 0):
     from . import Simulation
 
     base = Simulation.from_scene("dam_break")
-    d = base.params["d"] * np.sqrt(len(base) / float(n))
+    d = base.params.d * np.sqrt(len(base) / float(n))
     return Simulation.from_scene("dam_break", spacing=d, seed=seed)
 
 
@@ -131,10 +131,10 @@ def _developed_state(n: int) -> tuple[np.ndarray, np.ndarray, float, int]:
     (simulating 0.5 s at 1M particles would take hours: about 70 000 CFL steps)."""
     k = max(1, int(np.ceil(np.sqrt(n / DEVELOP_MAX))))
     sim = dam_break(max(1, round(n / (k * k))))
-    frames = int(np.ceil(DEVELOPED_T / sim.params["frame_dt"] - 1e-9))
+    frames = int(np.ceil(DEVELOPED_T / sim.params.frame_dt - 1e-9))
     sim.step_frame(frames)
     p = sim.params
-    d = p["d"]
+    d = p.d
     x = np.array(sim.positions, dtype=np.float64)
     v = np.array(sim.velocities, dtype=np.float64)
     if k > 1:
@@ -143,10 +143,10 @@ def _developed_state(n: int) -> tuple[np.ndarray, np.ndarray, float, int]:
         import isotrack
 
         df = d / k
-        x0, y0, x1, y1 = p["domain"]
+        x0, y0, x1, y1 = p.domain
         shape = (int((y1 - y0) / df), int((x1 - x0) / df))
         origin = (x0 + 0.5 * df, y0 + 0.5 * df)  # lattice cell centres, as a scene fills
-        phi = isotrack.zhu_bridson_grid(x, p["radius"], p["R"], origin, df, shape)
+        phi = isotrack.zhu_bridson_grid(x, p.radius, p.r_zb, origin, df, shape)
         j, i = np.nonzero(phi < 0)
         fine = np.column_stack([origin[0] + i * df, origin[1] + j * df])
         v = v[cKDTree(x).query(fine)[1]]
@@ -195,7 +195,7 @@ def fit_quick_model(path: Path, steps: int = 1500, frames: int = 60, seed: int =
         loss = torch.nn.functional.mse_loss(model(Xt[idx]), yt[idx])
         loss.backward()
         opt.step()
-    d = sim.params["d"]
+    d = sim.params.d
     return save_model(
         path, "proposed", model_tensors(model), layers=[5, 64, 32, 1], activation="leaky_relu",
         negative_slope=0.01, features=["x", "y", "p", "rho", "N"], feature_mean=mean,
@@ -231,7 +231,7 @@ def bench_zb(sizes, repeats: int, ref_max: int) -> tuple[list[dict], list[dict]]
         p = sim.params
         pos = np.array(sim.positions, dtype=np.float64)
         origin, dx, shape = Tracker(p).grid
-        r, R = p["radius"], p["R"]
+        r, R = p.radius, p.r_zb
         row_p = {"n": len(pos), "isotrack_s": timeit(
             lambda: isotrack.zhu_bridson_particles(pos, r, R), repeats)}
         row_gs = []
@@ -275,7 +275,7 @@ def bench_contour(sizes, repeats: int, tmp: Path) -> list[dict]:
             origin, dx, shape = Tracker(p, dx_factor=factor).grid
             if shape[0] * shape[1] > 60_000_000:
                 continue
-            field = isotrack.zhu_bridson_grid(sim.positions, p["radius"], p["R"], origin, dx,
+            field = isotrack.zhu_bridson_grid(sim.positions, p.radius, p.r_zb, origin, dx,
                                               shape)
             row = {"n": len(sim), "nodes": field.size, "dx_over_d": factor,
                    "isotrack_s": timeit(lambda: isotrack.isolines(field, origin, dx), repeats),
@@ -411,13 +411,13 @@ def bench_reconstruction_and_frame(model_path: Path, sizes, repeats: int, ref_ma
         p = sim.params
         pos = np.array(sim.positions, dtype=np.float64)
         origin, dx, shape = Tracker(p).grid
-        R, c = p["R"], model.offset_c
+        R, c = p.r_zb, model.offset_c
         phi_hat = model.predict(sim).astype(np.float64)
-        field = isotrack.reconstruct_grid(pos, phi_hat, p["radius"], R, origin, dx, shape, c)
+        field = isotrack.reconstruct_grid(pos, phi_hat, p.radius, R, origin, dx, shape, c)
         row = {"n": len(pos), "nodes": shape[0] * shape[1],
                "predict_s": timeit(lambda: model.predict(sim), repeats),
                "reconstruct_s": timeit(lambda: isotrack.reconstruct_grid(
-                   pos, phi_hat, p["radius"], R, origin, dx, shape, c), repeats),
+                   pos, phi_hat, p.radius, R, origin, dx, shape, c), repeats),
                "isolines_s": timeit(lambda: isotrack.isolines(field, origin, dx), repeats)}
         if len(pos) <= ref_max:
             row["reference_reconstruct_s"] = timeit(lambda: ref.centroid_field(
@@ -462,7 +462,7 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
     for n in sizes:
         sim = developed(n)
         p = sim.params
-        d, R, r = p["d"], p["R"], p["radius"]
+        d, R, r = p.d, p.r_zb, p.radius
         pos = np.array(sim.positions, dtype=np.float64)
         origin, dx, shape = Tracker(p).grid
 
@@ -481,8 +481,8 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
             "exact_phi": lambda: surface_gate("phi", phi=isotrack.zhu_bridson_particles(
                 pos, r, R), neighbors=N, d=d),
             "neighbors": lambda: surface_gate("neighbors", neighbors=N),
-            "density": lambda: surface_gate("density", density=rho, rho0=p["rho0"]),
-            "density_0.99": lambda: surface_gate("density", density=rho, rho0=p["rho0"],
+            "density": lambda: surface_gate("density", density=rho, rho0=p.rho0),
+            "density_0.99": lambda: surface_gate("density", density=rho, rho0=p.rho0,
                                                  threshold=0.99),
         }
         row = {"n": len(pos), "nodes": shape[0] * shape[1], "full_isolines_s": t_full,

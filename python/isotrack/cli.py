@@ -27,7 +27,7 @@ def cmd_scenes(args) -> int:
     for name in builtin_names():
         sim = Simulation.from_scene(name)
         role = "test" if name in TEST_SCENES else "train"
-        print(f"{name:18s} {role:5s} {len(sim):6d} particles  d = {sim.params['d']:.4f} m  "
+        print(f"{name:18s} {role:5s} {len(sim):6d} particles  d = {sim.params.d:.4f} m  "
               f"{sim.scene_frames} frames")
     return 0
 

@@ -77,3 +77,19 @@ def str_list(s: str) -> list[str]:
 
 
 # --- commands ---------------------------------------------------------------------------
+
+
+def spacing_list(s: str) -> list[float | None]:
+    """Comma-separated particle spacings in metres; `default` stands for the scene's own."""
+    out: list[float | None] = []
+    for item in s.split(","):
+        item = item.strip()
+        if item == "default":
+            out.append(None)
+            continue
+        try:
+            out.append(positive_float(item))
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(
+                f"expected comma-separated positive spacings (m) or 'default', got {s!r}") from None
+    return out

@@ -21,6 +21,7 @@ from .atomic import atomic_path, atomic_write_text  # noqa: E402
 from .baselines import CONSTANT, EXACT  # noqa: E402
 from .metrics import iou, isoline_distance, rmse  # noqa: E402
 from .progress import progress_bar  # noqa: E402
+from .simulate import FORMAT_VERSION as RUN_FORMAT_VERSION  # noqa: E402
 from .simulate import open_run, simulate_to_h5  # noqa: E402
 from .tracker import DX_FACTOR, Tracker, read_frame  # noqa: E402
 
@@ -37,7 +38,7 @@ class Predictor:
 
     name: str
     predict: Callable
-    offset: float
+    offset_c: float
     value: float | None = None  # the constant of the `constant` baseline (metres)
 
 
@@ -75,17 +76,17 @@ def _features(f, k, names):
                           f["neighbors"][k], names)
 
 
-def ground_truth_predictor(name=EXACT, offset=0.0) -> Predictor:
+def ground_truth_predictor(name=EXACT, offset_c=0.0) -> Predictor:
     """The true per-particle target φ_i: a perfect model (zero RMSE by construction)."""
-    return Predictor(name, lambda f, n=None: f["phi"][: _frames(f, n)].astype(float), offset)
+    return Predictor(name, lambda f, n=None: f["phi"][: _frames(f, n)].astype(float), offset_c)
 
 
-def constant_predictor(value: float, offset: float = 0.0, name=CONSTANT) -> Predictor:
+def constant_predictor(value: float, offset_c: float = 0.0, name=CONSTANT) -> Predictor:
     """One value (metres) for every particle of every frame."""
     def predict(f, n=None):
         return np.full(f["phi"][: _frames(f, n)].shape, float(value))
 
-    return Predictor(name, predict, offset, value=float(value))
+    return Predictor(name, predict, offset_c, value=float(value))
 
 
 #: The offset search: the bracket (units of d), the coarse grid that finds the basin and the
@@ -122,8 +123,8 @@ def _offset_objective(runs, predict_run, max_frames, frame_span) -> Callable[[fl
     def objective(c: float) -> float:
         total = 0.0
         for tr, fr, phi, gl in cases:
-            ll = tr.frame(fr, phi=False, truth=False, phi_hat=phi, offset=float(c)).learned
-            total += min(isoline_distance(ll, gl, fr.params["d"])[0], 10.0)
+            ll = tr.frame(fr, phi=False, truth=False, phi_hat=phi, offset_c=float(c)).learned
+            total += min(isoline_distance(ll, gl, fr.params.d)[0], 10.0)
         return total / max(len(cases), 1)
 
     return objective
@@ -156,9 +157,9 @@ def fit_baselines(runs, d: float, max_frames=12, frame_span=600) -> list[Predict
             vals.append(np.concatenate([f["phi"][int(k)] for k in ks]))
     value = float(np.mean(np.concatenate(vals)))
     const = constant_predictor(value)
-    const.offset = fit_offset(runs, const.predict, d, max_frames, frame_span)
+    const.offset_c = fit_offset(runs, const.predict, d, max_frames, frame_span)
     exact = ground_truth_predictor()
-    exact.offset = fit_offset(runs, exact.predict, d, max_frames, frame_span)
+    exact.offset_c = fit_offset(runs, exact.predict, d, max_frames, frame_span)
     return [const, exact]
 
 
@@ -172,14 +173,16 @@ def run_kernel(f) -> str:
 def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: int = 0,
                kernel: str | None = None) -> Path:
     """The simulation file of a scene, simulated (or resumed) when missing or incomplete;
-    re-simulated when it was made with another kernel than `kernel` (when given)."""
+    re-simulated when it was made with another kernel than `kernel` (when given) or by an
+    isotrack with another run-file format."""
     runs_dir.mkdir(parents=True, exist_ok=True)
     path = runs_dir / f"{Path(scene).stem}.h5"
     if path.exists():
         force = False
         try:
             with open_run(path) as f:
-                force = kernel is not None and run_kernel(f) != kernel
+                force = (kernel is not None and run_kernel(f) != kernel) or int(
+                    f.attrs.get("format_version", 0)) != RUN_FORMAT_VERSION
                 if not force and int(f.attrs["frames_completed"]) >= frames and int(
                         f.attrs["frames"]) == frames:
                     return path
@@ -213,7 +216,7 @@ def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: i
             dist, ious, errs = [], [], []
             for k, fr, gt, gl in cases:
                 lt = tr.frame(fr, phi=False, truth=False, fields=True, phi_hat=phis[k],
-                              offset=p.offset)
+                              offset_c=p.offset_c)
                 dist.append(isoline_distance(lt.learned, gl, d)[0])
                 ious.append(iou(lt.learned_field, gt))
                 errs.append(rmse(fr.phi, phis[k]) / d)
@@ -246,7 +249,7 @@ def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_fr
 
         def learned(fr, p, k):
             t = tr.frame(fr, phi=False, truth=False, fields=True, phi_hat=phis[p.name][k],
-                         offset=p.offset)
+                         offset_c=p.offset_c)
             return t.learned_field, t.learned
 
         with progress_bar(f"evaluate {scene}", n, progress) as bar:

@@ -87,7 +87,7 @@ def surface_gate(
     raise ValueError(f"unknown gate {kind!r}; expected one of {', '.join(GATES)}")
 
 
-def _prepare(positions, near, R, origin, dx, shape, values, radius, offset, band):
+def _prepare(positions, near, R, origin, dx, shape, values, radius, offset_c, band):
     pos = positions_array(positions)
     n = pos.shape[0]
     gate = np.asarray(near)
@@ -104,9 +104,9 @@ def _prepare(positions, near, R, origin, dx, shape, values, radius, offset, band
     o, d, s = grid_args(origin, dx, shape)
     Rv = length(R, "R")
     b = default_band(Rv, d) if band is None else length(band, "band", allow_zero=True)
-    off = float(offset)
+    off = float(offset_c)
     if not np.isfinite(off):
-        raise ValueError("offset must be finite")
+        raise ValueError("offset_c must be finite")
     return pos, np.ascontiguousarray(v), np.ascontiguousarray(gate), Rv, b, o, d, s, off
 
 
@@ -120,7 +120,7 @@ def narrowband_isolines(
     *,
     values=None,
     radius=None,
-    offset: float = 0.0,
+    offset_c: float = 0.0,
     band: float | None = None,
     level: float = 0.0,
 ) -> tuple[list[np.ndarray], dict]:
@@ -131,7 +131,7 @@ def narrowband_isolines(
     them, and ``{"tiles", "tiles_total", "nodes", "gated", "indexed", "band"}``.
     """
     pos, v, gate, Rv, b, o, d, s, off = _prepare(positions, near, R, origin, dx, shape, values,
-                                                 radius, offset, band)
+                                                 radius, offset_c, band)
     lv = float(level)
     if not np.isfinite(lv):
         raise ValueError("level must be finite")
@@ -151,18 +151,18 @@ def narrowband_grid(
     *,
     values=None,
     radius=None,
-    offset: float = 0.0,
+    offset_c: float = 0.0,
     band: float | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Narrow-band level set on the node grid ``(origin, dx, shape)``.
 
     ``near``: (N,) bool gate; ``values``: per-particle values φ̂ (metres) for the learned
-    reconstruction M (plus ``offset``, the model's c), or ``None`` with ``radius`` for
+    reconstruction M (plus ``offset_c``, the model's c), or ``None`` with ``radius`` for
     Zhu–Bridson. ``band`` defaults to :func:`default_band`. Returns ``(field, info)`` with
     field (ny, nx) float64 and info ``{"band_nodes", "probes", "gated", "nodes", "band"}``.
     """
     pos, v, gate, Rv, b, o, d, s, off = _prepare(positions, near, R, origin, dx, shape, values,
-                                                 radius, offset, band)
+                                                 radius, offset_c, band)
     field, band_nodes, probes, gated = _core.narrowband_grid(pos, v, gate, Rv, b, o, d, s, off)
     info = {
         "band_nodes": int(band_nodes),

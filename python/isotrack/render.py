@@ -45,13 +45,13 @@ def frame_figure(frame, scene: str, obstacles, color_by="phi", lines_black=None,
                  title_extra: str = ""):
     """A figure of one frame; returns (fig, ax)."""
     p = frame.params
-    x0, y0, x1, y1 = p["domain"]
+    x0, y0, x1, y1 = p.domain
     fig, ax = plt.subplots(figsize=(9, 9 * (y1 - y0) / (x1 - x0) + 0.8), dpi=110)
-    draw_scene(ax, p["domain"], obstacles)
+    draw_scene(ax, p.domain, obstacles)
     pos = frame.positions
-    size = max(2.0, (72 * 9 * p["d"] / (x1 - x0)) ** 2 * 0.6)
+    size = max(2.0, (72 * 9 * p.d / (x1 - x0)) ** 2 * 0.6)
     if color_by == "phi" and frame.phi is not None:
-        vals = frame.phi / p["d"]
+        vals = frame.phi / p.d
         sc = ax.scatter(pos[:, 0], pos[:, 1], c=vals, s=size, cmap="viridis", vmin=-0.5,
                         vmax=0.0, linewidths=0)
         cb = fig.colorbar(sc, ax=ax, fraction=0.025, pad=0.01)

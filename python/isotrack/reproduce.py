@@ -285,15 +285,15 @@ def ensure_baselines(bdir: Path, train_runs, d: float, max_frames: int):
     rec_path = bdir / "baselines.json"
     if not rec_path.exists():
         const, exact = fit_baselines(train_runs, d, max_frames)
-        rec = {"constant": {"value_m": const.value, "offset_c_m": const.offset,
-                            "value_d": const.value / d, "offset_c_d": const.offset / d},
-               "exact": {"offset_c_m": exact.offset, "offset_c_d": exact.offset / d},
+        rec = {"constant": {"value_m": const.value, "offset_c_m": const.offset_c,
+                            "value_d": const.value / d, "offset_c_d": const.offset_c / d},
+               "exact": {"offset_c_m": exact.offset_c, "offset_c_d": exact.offset_c / d},
                "frames": max_frames}
-        constant_model(const.value, const.offset).save(bdir / "constant.safetensors")
+        constant_model(const.value, const.offset_c).save(bdir / "constant.safetensors")
         atomic_write_text(rec_path, json.dumps(rec, indent=1))
     rec = json.loads(rec_path.read_text())
     return [constant_predictor(rec["constant"]["value_m"], rec["constant"]["offset_c_m"]),
-            ground_truth_predictor(offset=rec["exact"]["offset_c_m"])]
+            ground_truth_predictor(offset_c=rec["exact"]["offset_c_m"])]
 
 
 def step_durations(log_path: Path) -> dict:

@@ -16,9 +16,10 @@ import numpy as np
 
 from . import Simulation, __version__, zhu_bridson_particles
 from .atomic import check_interrupt, stop_on_signals
+from .params import Params
 from .progress import progress_bar
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 class Interrupted(Exception):
@@ -133,11 +134,8 @@ def _create_layout(f: h5py.File, sim: Simulation, F: int, seed: int) -> None:
     a["scene"] = sim.scene_name
     a["scene_toml"] = sim.scene_toml
     a["seed"] = seed
-    for key in ("d", "h", "R", "radius", "mass", "rho0", "k", "mu", "frame_dt"):
-        a[key] = p[key]
+    p.to_attrs(a)
     a["dt"] = 0.0  # mean time step, filled in as frames complete
-    a["domain"] = np.asarray(p["domain"], dtype=np.float64)
-    a["kernel"] = p["kernel"]
     a["obstacles"] = json.dumps([o.tolist() for o in sim.obstacles])
     a["frames"] = F
     a["frames_completed"] = 0
@@ -145,14 +143,14 @@ def _create_layout(f: h5py.File, sim: Simulation, F: int, seed: int) -> None:
     a["format_version"] = FORMAT_VERSION
 
 
-def _write_frame(f: h5py.File, k: int, sim: Simulation, p: dict) -> None:
+def _write_frame(f: h5py.File, k: int, sim: Simulation, p: Params) -> None:
     f["positions"][k] = sim.positions
     f["velocities"][k] = sim.velocities
     f["density"][k] = sim.density
     f["pressure"][k] = sim.pressure
     f["neighbors"][k] = sim.neighbors
     f["active"][k] = sim.active
-    f["phi"][k] = zhu_bridson_particles(sim.positions, p["radius"], p["R"]).astype(np.float32)
+    f["phi"][k] = zhu_bridson_particles(sim.positions, p.radius, p.r_zb).astype(np.float32)
     f["time"][k] = sim.time
     if sim.time > 0:
         f.attrs["dt"] = sim.time / max(sim.steps, 1)
@@ -160,9 +158,12 @@ def _write_frame(f: h5py.File, k: int, sim: Simulation, p: dict) -> None:
 
 def _check_resumable(f: h5py.File, sim: Simulation, F: int, seed: int) -> None:
     a = f.attrs
+    if int(a.get("format_version", 0)) != FORMAT_VERSION:
+        raise ValueError(f"cannot resume: the file has run-file format {a.get('format_version')}, "
+                         f"this isotrack writes {FORMAT_VERSION}")
     if a.get("scene_toml") != sim.scene_toml or int(a.get("seed", -1)) != seed:
         raise ValueError("cannot resume: the file was written from another scene or seed")
-    if f["positions"].shape != (int(a["frames"]), len(sim), 2) or not np.isclose(a["d"], sim.params["d"]):
+    if f["positions"].shape != (int(a["frames"]), len(sim), 2) or not np.isclose(a["d"], sim.params.d):
         raise ValueError("cannot resume: the particle count or spacing differs")
     if int(a["frames"]) != F:
         raise ValueError(f"cannot resume: the file was created for {int(a['frames'])} frames, not {F}")

@@ -10,8 +10,8 @@ C ABI (`isotrack_tracker_*`) all go through it.
 `domain_grid` is the only grid: spacing `DX_FACTOR · d` (the one default) over the
 domain box, origin at its minimum corner.
 
-A frame is anything with `positions` (N, 2), `pressure`, `density`, `neighbors` and a
-`params` dict (d, radius, R, domain) — a live `Simulation` or a `Frame` read from a file.
+A frame is anything with `positions` (N, 2), `pressure`, `density`, `neighbors` and
+`params` (an `isotrack.Params`) — a live `Simulation` or a `Frame` read from a file.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _core
+from .params import Params
 
 #: Grid spacing of every field, in units of the particle spacing d: d/2, what the viewer and
 #: the evaluation draw on (design.md §6; pass dx_factor=0.25 for the reference grid).
@@ -44,7 +45,7 @@ class Frame:
     pressure: np.ndarray
     density: np.ndarray
     neighbors: np.ndarray
-    params: dict
+    params: Params
     time: float = 0.0
     phi: np.ndarray | None = None
     active: np.ndarray | None = None
@@ -57,8 +58,7 @@ def read_frame(f, k: int) -> Frame:
     if not 0 <= k < n_done:
         raise ValueError(f"frame {k} is out of range: the run has {n_done} completed frames")
     a = f.attrs
-    params = {key: float(a[key]) for key in ("d", "h", "R", "radius", "frame_dt")}
-    params["domain"] = tuple(float(v) for v in a["domain"])
+    params = Params.from_attrs(a)
     return Frame(
         positions=f["positions"][k],
         pressure=f["pressure"][k],
@@ -90,20 +90,24 @@ class Tracker:
     grid spacing `dx_factor · d` over the domain; `model` (an `isotrack.Model`) gives φ̂;
     `method` is the reconstruction M ("centroid", or "softmin" with `tau`, m)."""
 
-    def __init__(self, params: dict, model=None, dx_factor: float = DX_FACTOR,
+    def __init__(self, params: Params, model=None, dx_factor: float = DX_FACTOR,
                  method: str = "centroid", tau: float | None = None):
         from ._arrays import length
 
-        self.params = dict(params)
+        self.params = params
         self.model = model
-        self.dx = length(dx_factor, "dx_factor") * float(params["d"])
-        self.origin, self.shape = domain_grid(params["domain"], self.dx)
-        radius = float(params["radius"])
+        f = float(dx_factor)
+        if not (math.isfinite(f) and f > 0):
+            raise ValueError(f"dx_factor must be a positive finite number (the grid spacing in units of d), "
+                             f"got {dx_factor!r}")
+        self.dx = f * float(params.d)
+        self.origin, self.shape = domain_grid(params.domain, self.dx)
+        radius = float(params.radius)
         t = 0.5 * radius if tau is None else length(tau, "tau")
         core_model = getattr(model, "_core", None) if model is not None else None
         if model is not None and core_model is None:
             raise TypeError(f"model must be an isotrack.Model, got {type(model).__name__}")
-        self._core = _core.Tracker(radius, float(params["R"]), self.origin, self.dx, self.shape,
+        self._core = _core.Tracker(radius, float(params.r_zb), self.origin, self.dx, self.shape,
                                    method, t, core_model)
 
     @property
@@ -112,10 +116,10 @@ class Tracker:
         return self.origin, self.dx, self.shape
 
     def frame(self, frame, *, phi: bool = True, truth: bool = True, learned: bool | None = None,
-              fields: bool = False, phi_hat=None, offset: float | None = None) -> TrackedFrame:
+              fields: bool = False, phi_hat=None, offset_c: float | None = None) -> TrackedFrame:
         """Run the stages on `frame` (a `Simulation` is read in place). The learned stages
         run when there is a model or `phi_hat` (per-particle values in m, replacing the
-        model's, with `offset` c in m, default the model's or 0)."""
+        model's, with `offset_c` in m, default the model's or 0)."""
         if learned is None:
             learned = self.model is not None or phi_hat is not None
         given = None
@@ -126,10 +130,10 @@ class Tracker:
             if len(given) != len(frame.positions):
                 raise ValueError(f"phi_hat has {len(given)} values for "
                                  f"{len(frame.positions)} particles")
-        off = float(offset) if offset is not None else (
+        off = float(offset_c) if offset_c is not None else (
             float(self.model.offset_c) if self.model is not None and given is not None else 0.0)
         if not math.isfinite(off):
-            raise ValueError("offset must be finite")
+            raise ValueError("offset_c must be finite")
         out = self._core.frame(
             _f32_points(frame.positions), np.ascontiguousarray(frame.pressure, np.float32),
             np.ascontiguousarray(frame.density, np.float32),

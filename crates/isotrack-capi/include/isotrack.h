@@ -174,7 +174,7 @@ size_t isotrack_model_n_features(const IsotrackModel *model);
 const char *isotrack_model_feature_name(const IsotrackModel *model, size_t index);
 
 /**
- * The model's calibration offset c (metres), to pass as `offset` to
+ * The model's calibration offset_c c (metres), to pass as `offset_c` to
  * isotrack_reconstruct_grid(); NaN for NULL.
  *
  * # Safety
@@ -183,7 +183,7 @@ const char *isotrack_model_feature_name(const IsotrackModel *model, size_t index
 double isotrack_model_offset(const IsotrackModel *model);
 
 /**
- * Predicts the level-set value phi_i (metres, without the offset) of `n_rows` particles.
+ * Predicts the level-set value phi_i (metres, without the offset_c) of `n_rows` particles.
  * `features` is row-major (n_rows, k) float32 raw features in the order given by
  * isotrack_model_feature_name() (usually x, y, p, rho, N; all finite); `out` receives
  * n_rows floats. n_rows = 0 is a no-op. Allocates nothing per call beyond small scratch
@@ -222,10 +222,10 @@ IsotrackStatus isotrack_zhu_bridson_grid(const double *positions_xy,
 
 /**
  * Learned level set on a node grid (the centroid reconstruction): for each node x,
- * phi = |x - xbar(x)| + sum_i w_i(x) (phi_i + offset) over the particles within R, +R where
+ * phi = |x - xbar(x)| + sum_i w_i(x) (phi_i + offset_c) over the particles within R, +R where
  * none is. `phi` holds n per-particle values (metres; e.g. isotrack_model_predict() output
- * widened to double) and `offset` the model's calibration (isotrack_model_offset()). With
- * phi_i = -radius and offset = 0 this is exactly isotrack_zhu_bridson_grid(). Other
+ * widened to double) and `offset_c` the model's calibration (isotrack_model_offset()). With
+ * phi_i = -radius and offset_c = 0 this is exactly isotrack_zhu_bridson_grid(). Other
  * arguments and errors as for isotrack_zhu_bridson_grid().
  *
  * # Safety
@@ -235,7 +235,7 @@ IsotrackStatus isotrack_reconstruct_grid(const double *positions_xy,
                                          size_t n,
                                          const double *phi,
                                          double R,
-                                         double offset,
+                                         double offset_c,
                                          double origin_x,
                                          double origin_y,
                                          double dx,
@@ -313,7 +313,7 @@ void isotrack_tracker_free(IsotrackTracker *tracker);
  * positions_xy (2n interleaved float x, y, metres), pressure, density (n floats) and
  * neighbor counts (n int32) — what the simulation holds. The neighbor index is built once
  * and shared by every stage. Writes φ_i to `out_phi` (n doubles) with ISOTRACK_STAGE_PHI and
- * φ̂ (without the offset) to `out_phi_hat` (n doubles) with ISOTRACK_STAGE_LEARNED; either
+ * φ̂ (without the offset_c) to `out_phi_hat` (n doubles) with ISOTRACK_STAGE_LEARNED; either
  * may be NULL to skip it. The isolines stay in the tracker for isotrack_tracker_isolines().
  * Results equal isotrack_zhu_bridson_grid / isotrack_model_predict /
  * isotrack_reconstruct_grid / isotrack_isolines called one by one.

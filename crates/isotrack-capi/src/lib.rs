@@ -342,7 +342,7 @@ pub unsafe extern "C" fn isotrack_model_feature_name(model: *const IsotrackModel
     })
 }
 
-/// The model's calibration offset c (metres), to pass as `offset` to
+/// The model's calibration offset_c c (metres), to pass as `offset_c` to
 /// isotrack_reconstruct_grid(); NaN for NULL.
 ///
 /// # Safety
@@ -352,7 +352,7 @@ pub unsafe extern "C" fn isotrack_model_offset(model: *const IsotrackModel) -> f
     guard_value(f64::NAN, || model.as_ref().map_or(f64::NAN, |m| m.model.offset_c))
 }
 
-/// Predicts the level-set value phi_i (metres, without the offset) of `n_rows` particles.
+/// Predicts the level-set value phi_i (metres, without the offset_c) of `n_rows` particles.
 /// `features` is row-major (n_rows, k) float32 raw features in the order given by
 /// isotrack_model_feature_name() (usually x, y, p, rho, N; all finite); `out` receives
 /// n_rows floats. n_rows = 0 is a no-op. Allocates nothing per call beyond small scratch
@@ -421,10 +421,10 @@ pub unsafe extern "C" fn isotrack_zhu_bridson_grid(
 }
 
 /// Learned level set on a node grid (the centroid reconstruction): for each node x,
-/// phi = |x - xbar(x)| + sum_i w_i(x) (phi_i + offset) over the particles within R, +R where
+/// phi = |x - xbar(x)| + sum_i w_i(x) (phi_i + offset_c) over the particles within R, +R where
 /// none is. `phi` holds n per-particle values (metres; e.g. isotrack_model_predict() output
-/// widened to double) and `offset` the model's calibration (isotrack_model_offset()). With
-/// phi_i = -radius and offset = 0 this is exactly isotrack_zhu_bridson_grid(). Other
+/// widened to double) and `offset_c` the model's calibration (isotrack_model_offset()). With
+/// phi_i = -radius and offset_c = 0 this is exactly isotrack_zhu_bridson_grid(). Other
 /// arguments and errors as for isotrack_zhu_bridson_grid().
 ///
 /// # Safety
@@ -436,7 +436,7 @@ pub unsafe extern "C" fn isotrack_reconstruct_grid(
     n: usize,
     phi: *const f64,
     R: f64,
-    offset: f64,
+    offset_c: f64,
     origin_x: f64,
     origin_y: f64,
     dx: f64,
@@ -451,7 +451,7 @@ pub unsafe extern "C" fn isotrack_reconstruct_grid(
         let out = slice_mut(out_field, ny * nx, "out_field")?;
         check_disjoint(out, "out_field", pos, "positions_xy")?;
         check_disjoint(out, "out_field", phi, "phi")?;
-        let field = levelset::reconstruct_grid(pos, phi, R, g, offset, Method::Centroid).map_err(core_err)?;
+        let field = levelset::reconstruct_grid(pos, phi, R, g, offset_c, Method::Centroid).map_err(core_err)?;
         out.copy_from_slice(&field);
         Ok(())
     })
@@ -658,7 +658,7 @@ pub unsafe extern "C" fn isotrack_tracker_free(tracker: *mut IsotrackTracker) {
 /// positions_xy (2n interleaved float x, y, metres), pressure, density (n floats) and
 /// neighbor counts (n int32) — what the simulation holds. The neighbor index is built once
 /// and shared by every stage. Writes φ_i to `out_phi` (n doubles) with ISOTRACK_STAGE_PHI and
-/// φ̂ (without the offset) to `out_phi_hat` (n doubles) with ISOTRACK_STAGE_LEARNED; either
+/// φ̂ (without the offset_c) to `out_phi_hat` (n doubles) with ISOTRACK_STAGE_LEARNED; either
 /// may be NULL to skip it. The isolines stay in the tracker for isotrack_tracker_isolines().
 /// Results equal isotrack_zhu_bridson_grid / isotrack_model_predict /
 /// isotrack_reconstruct_grid / isotrack_isolines called one by one.

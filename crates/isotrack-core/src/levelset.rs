@@ -421,25 +421,25 @@ pub fn zhu_bridson_grid(positions: &[[f64; 2]], radius: Radius, r_big: f64, grid
 }
 
 /// Reconstruction `M` of a grid field from per-particle values `phi` (metres) plus the
-/// calibration `offset` (metres), by `method`. Row-major `(ny, nx)`.
+/// calibration `offset_c` (metres), by `method`. Row-major `(ny, nx)`.
 pub fn reconstruct_grid(
     positions: &[[f64; 2]],
     phi: &[f64],
     r_big: f64,
     grid: GridSpec,
-    offset: f64,
+    offset_c: f64,
     method: Method,
 ) -> Result<Vec<f64>> {
     check_positions(positions)?;
     grid.validate()?;
-    check_reconstruction(phi, positions.len(), r_big, offset, method)?;
+    check_reconstruction(phi, positions.len(), r_big, offset_c, method)?;
     let index = PointIndex::new(positions, r_big);
-    let value: Vec<f64> = index.order.iter().map(|&i| phi[i as usize] + offset).collect();
+    let value: Vec<f64> = index.order.iter().map(|&i| phi[i as usize] + offset_c).collect();
     Ok(grid_indexed(&index, &value, r_big, grid, method))
 }
 
 /// The field of `method` on `grid` from indexed particles carrying `value` (slot order,
-/// offset included). Inputs already checked.
+/// offset_c included). Inputs already checked.
 pub(crate) fn grid_indexed(index: &PointIndex, value: &[f64], r_big: f64, grid: GridSpec, method: Method) -> Vec<f64> {
     let mut out = vec![0.0; grid.nx * grid.ny];
     match method {
@@ -462,7 +462,7 @@ pub(crate) fn grid_indexed(index: &PointIndex, value: &[f64], r_big: f64, grid: 
 }
 
 /// The checks of [`reconstruct_grid`] on everything but the positions.
-pub(crate) fn check_reconstruction(phi: &[f64], n: usize, r_big: f64, offset: f64, method: Method) -> Result<()> {
+pub(crate) fn check_reconstruction(phi: &[f64], n: usize, r_big: f64, offset_c: f64, method: Method) -> Result<()> {
     if !(r_big.is_finite() && r_big > 0.0) {
         return Err(invalid(format!("R must be a positive finite length, got {r_big}")));
     }
@@ -472,8 +472,8 @@ pub(crate) fn check_reconstruction(phi: &[f64], n: usize, r_big: f64, offset: f6
     if let Some(i) = phi.iter().position(|v| !v.is_finite()) {
         return Err(invalid(format!("phi must be finite; particle {i} is {}", phi[i])));
     }
-    if !offset.is_finite() {
-        return Err(invalid("offset must be finite"));
+    if !offset_c.is_finite() {
+        return Err(invalid("offset_c must be finite"));
     }
     if let Method::SoftMin { tau } = method {
         if !(tau.is_finite() && tau > 0.0) {

@@ -33,7 +33,7 @@ pub struct NarrowBand {
     pub gated: usize,
 }
 
-/// The narrow-band field of particles carrying `value[i] + offset` (metres; `−r_i` and 0
+/// The narrow-band field of particles carrying `value[i] + offset_c` (metres; `−r_i` and 0
 /// for Zhu–Bridson), evaluated within `band` metres of the particles with `near[i]`.
 pub fn narrowband_grid(
     positions: &[[f64; 2]],
@@ -42,12 +42,12 @@ pub fn narrowband_grid(
     r_big: f64,
     band: f64,
     grid: GridSpec,
-    offset: f64,
+    offset_c: f64,
 ) -> Result<NarrowBand> {
     check_positions(positions)?;
-    check_inputs(positions.len(), value, near, r_big, band, &grid, offset)?;
+    check_inputs(positions.len(), value, near, r_big, band, &grid, offset_c)?;
     let index = PointIndex::new(positions, r_big);
-    let sorted_value: Vec<f64> = index.order.iter().map(|&i| value[i as usize] + offset).collect();
+    let sorted_value: Vec<f64> = index.order.iter().map(|&i| value[i as usize] + offset_c).collect();
     let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
 
     // Band intervals per row, bucketed by a counting sort over rows (two passes).
@@ -163,7 +163,7 @@ fn check_inputs(
     r_big: f64,
     band: f64,
     grid: &GridSpec,
-    offset: f64,
+    offset_c: f64,
 ) -> Result<()> {
     grid.validate()?;
     if !(r_big.is_finite() && r_big > 0.0) {
@@ -184,8 +184,8 @@ fn check_inputs(
     if let Some(i) = first_non_finite(value) {
         return Err(invalid(format!("values must be finite; particle {i} is {}", value[i])));
     }
-    if !offset.is_finite() {
-        return Err(invalid("offset must be finite"));
+    if !offset_c.is_finite() {
+        return Err(invalid("offset_c must be finite"));
     }
     Ok(())
 }
@@ -225,11 +225,11 @@ pub fn narrowband_isolines(
     r_big: f64,
     band: f64,
     grid: GridSpec,
-    offset: f64,
+    offset_c: f64,
     level: f64,
 ) -> Result<BandIsolines> {
     // Positions are checked for finiteness in the picking pass below, which reads them anyway.
-    check_inputs(positions.len(), value, near, r_big, band, &grid, offset)?;
+    check_inputs(positions.len(), value, near, r_big, band, &grid, offset_c)?;
     if !level.is_finite() {
         return Err(invalid("level must be finite"));
     }
@@ -335,7 +335,7 @@ pub fn narrowband_isolines(
     let sorted_value: Vec<f64> = index
         .order
         .iter()
-        .map(|&s| value[picked[s as usize] as usize] + offset)
+        .map(|&s| value[picked[s as usize] as usize] + offset_c)
         .collect();
 
     // Each tile: exact nodes, then marching squares on its cells with whole-grid edge ids.

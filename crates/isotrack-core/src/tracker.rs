@@ -34,11 +34,11 @@ pub struct FrameParticles<'a> {
 }
 
 /// Where the learned values come from: the tracker's model, or values given by the caller
-/// (an LSTM rollout, a baseline) with their offset c (m).
+/// (an LSTM rollout, a baseline) with their offset_c c (m).
 #[derive(Clone, Copy, Debug)]
 pub enum Values<'a> {
     Model,
-    Given { phi_hat: &'a [f64], offset: f64 },
+    Given { phi_hat: &'a [f64], offset_c: f64 },
 }
 
 /// Which stages to run and what to keep.
@@ -74,7 +74,7 @@ pub struct TrackedFrame {
     pub phi: Option<Vec<f64>>,
     pub truth_field: Option<Vec<f64>>,
     pub truth: Option<Vec<Polyline>>,
-    /// φ̂ without the offset (the model's f32 output widened, or the given values).
+    /// φ̂ without the offset_c (the model's f32 output widened, or the given values).
     pub phi_hat: Option<Vec<f64>>,
     pub learned_field: Option<Vec<f64>>,
     pub learned: Option<Vec<Polyline>>,
@@ -166,8 +166,8 @@ impl Tracker {
             }
         }
         if stages.learned {
-            let (phi_hat, offset) = match values {
-                Values::Given { phi_hat, offset } => (phi_hat.to_vec(), offset),
+            let (phi_hat, offset_c) = match values {
+                Values::Given { phi_hat, offset_c } => (phi_hat.to_vec(), offset_c),
                 Values::Model => {
                     let m = self.model.as_ref().ok_or_else(|| {
                         invalid("the learned stages need a model (the tracker has none) or given values")
@@ -182,9 +182,9 @@ impl Tracker {
                     (y.iter().map(|&v| v as f64).collect(), m.offset_c)
                 }
             };
-            levelset::check_reconstruction(&phi_hat, n, s.r_big, offset, s.method)?;
+            levelset::check_reconstruction(&phi_hat, n, s.r_big, offset_c, s.method)?;
             let t = Instant::now();
-            let value: Vec<f64> = index.order.iter().map(|&i| phi_hat[i as usize] + offset).collect();
+            let value: Vec<f64> = index.order.iter().map(|&i| phi_hat[i as usize] + offset_c).collect();
             let field = levelset::grid_indexed(&index, &value, s.r_big, s.grid, s.method);
             out.times.reconstruct = t.elapsed().as_secs_f64();
             let t = Instant::now();
@@ -299,7 +299,7 @@ mod tests {
                 st,
                 Values::Given {
                     phi_hat: &vals,
-                    offset: -0.002,
+                    offset_c: -0.002,
                 },
             )
             .unwrap();
@@ -313,7 +313,7 @@ mod tests {
                 st,
                 Values::Given {
                     phi_hat: &minus_r,
-                    offset: 0.0,
+                    offset_c: 0.0,
                 },
             )
             .unwrap();

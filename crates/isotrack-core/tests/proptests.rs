@@ -523,5 +523,5 @@ fn model_loader_rejects_duplicate_features() {
     let i = b.windows(pat.len()).position(|w| w == pat).unwrap();
     b[i + 2] = b'x';
     let e = Model::from_bytes(&b).unwrap_err().to_string();
-    assert!(e.contains("duplicate feature `x`"), "{e}");
+    assert!(e.contains("duplicate feature names"), "{e}");
 }

@@ -81,7 +81,7 @@ pub fn zhu_bridson_grid<'py>(
 }
 
 #[pyfunction]
-#[pyo3(signature = (positions, phi, r_big, origin, dx, shape, offset, method, tau))]
+#[pyo3(signature = (positions, phi, r_big, origin, dx, shape, offset_c, method, tau))]
 pub fn reconstruct_grid<'py>(
     py: Python<'py>,
     positions: PyReadonlyArray2<'py, f64>,
@@ -90,7 +90,7 @@ pub fn reconstruct_grid<'py>(
     origin: (f64, f64),
     dx: f64,
     shape: (usize, usize),
-    offset: f64,
+    offset_c: f64,
     method: &str,
     tau: f64,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
@@ -98,7 +98,7 @@ pub fn reconstruct_grid<'py>(
     let phi = phi.as_array().to_vec();
     let method = method_of(method, tau)?;
     let g = grid(origin, dx, shape);
-    let out = py.detach(|| guard(|| ls::reconstruct_grid(&pts, &phi, r_big, g, offset, method)))?;
+    let out = py.detach(|| guard(|| ls::reconstruct_grid(&pts, &phi, r_big, g, offset_c, method)))?;
     Ok(numpy::ndarray::Array2::from_shape_vec(shape, out)
         .expect("shape checked")
         .into_pyarray(py))
@@ -152,10 +152,10 @@ pub(crate) fn polylines(py: Python<'_>, lines: Vec<isotrack_core::contour::Polyl
 }
 
 /// Narrow-band field (design.md §7): exact within `band` of the particles with `near`, `±R`
-/// elsewhere. `values` are per-particle (−r for Zhu–Bridson, φ̂ for M), `offset` is added.
+/// elsewhere. `values` are per-particle (−r for Zhu–Bridson, φ̂ for M), `offset_c` is added.
 /// Returns `(field, band_nodes, probes, gated)`.
 #[pyfunction]
-#[pyo3(signature = (positions, values, near, r_big, band, origin, dx, shape, offset=0.0))]
+#[pyo3(signature = (positions, values, near, r_big, band, origin, dx, shape, offset_c=0.0))]
 pub fn narrowband_grid<'py>(
     py: Python<'py>,
     positions: PyReadonlyArray2<'py, f64>,
@@ -166,14 +166,15 @@ pub fn narrowband_grid<'py>(
     origin: (f64, f64),
     dx: f64,
     shape: (usize, usize),
-    offset: f64,
+    offset_c: f64,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, usize, usize, usize)> {
     let pts = points_view(&positions)?;
     let values = values.as_slice()?;
     let near = near.as_slice()?;
     let g = grid(origin, dx, shape);
-    let nb =
-        py.detach(|| guard(|| isotrack_core::narrowband::narrowband_grid(&pts, values, near, r_big, band, g, offset)))?;
+    let nb = py.detach(|| {
+        guard(|| isotrack_core::narrowband::narrowband_grid(&pts, values, near, r_big, band, g, offset_c))
+    })?;
     let field = numpy::ndarray::Array2::from_shape_vec(shape, nb.field)
         .expect("shape checked")
         .into_pyarray(py);
@@ -202,7 +203,7 @@ fn points_view<'a>(a: &'a PyReadonlyArray2<f64>) -> PyResult<std::borrow::Cow<'a
 /// Narrow-band isolines (design.md §7) computed tile by tile around the particles with `near`:
 /// returns `(lines, tiles, tiles_total, nodes, gated, indexed)`.
 #[pyfunction]
-#[pyo3(signature = (positions, values, near, r_big, band, origin, dx, shape, offset=0.0, level=0.0))]
+#[pyo3(signature = (positions, values, near, r_big, band, origin, dx, shape, offset_c=0.0, level=0.0))]
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
 pub fn narrowband_isolines<'py>(
     py: Python<'py>,
@@ -214,7 +215,7 @@ pub fn narrowband_isolines<'py>(
     origin: (f64, f64),
     dx: f64,
     shape: (usize, usize),
-    offset: f64,
+    offset_c: f64,
     level: f64,
 ) -> PyResult<(Vec<Bound<'py, PyArray2<f64>>>, usize, usize, usize, usize, usize)> {
     let pts = points_view(&positions)?;
@@ -222,7 +223,7 @@ pub fn narrowband_isolines<'py>(
     let near = near.as_slice()?;
     let g = grid(origin, dx, shape);
     let nb = py.detach(|| {
-        guard(|| isotrack_core::narrowband::narrowband_isolines(&pts, values, near, r_big, band, g, offset, level))
+        guard(|| isotrack_core::narrowband::narrowband_isolines(&pts, values, near, r_big, band, g, offset_c, level))
     })?;
     let lines = polylines(py, nb.lines);
     Ok((lines, nb.tiles, nb.tiles_total, nb.nodes, nb.gated, nb.indexed))

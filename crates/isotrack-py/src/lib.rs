@@ -52,6 +52,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(levelset::isolines, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::narrowband_grid, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::narrowband_isolines, m)?)?;
+    m.add_function(wrap_pyfunction!(model::parse_model_file, m)?)?;
     m.add_function(wrap_pyfunction!(sph::_panic_for_tests, m)?)?;
     Ok(())
 }

@@ -84,3 +84,15 @@ impl Model {
         Ok(d)
     }
 }
+
+/// Validate a model file's bytes against the one schema (`isotrack_core::model::ModelFile`)
+/// and return its metadata as stored (strings; lists JSON). Any arch, the LSTM included.
+#[pyfunction]
+pub fn parse_model_file<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
+    let f = guard(|| isotrack_core::model::ModelFile::parse(data))?;
+    let d = PyDict::new(py);
+    for (k, v) in &f.metadata {
+        d.set_item(k, v)?;
+    }
+    Ok(d)
+}

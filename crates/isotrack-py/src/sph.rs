@@ -267,14 +267,15 @@ impl Simulation {
         self.scene.file.frames
     }
 
-    /// Physical and level-set parameters (SI units) as a dict.
-    #[getter]
+    /// Physical and level-set parameters (SI units) as a dict keyed by the field names of
+    /// `isotrack_core::scene::Params`; `isotrack.Simulation.params` makes it an `isotrack.Params`.
+    #[getter(_params)]
     fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let p = &self.sim.params;
         let d = PyDict::new(py);
         d.set_item("d", p.d)?;
         d.set_item("h", p.h)?;
-        d.set_item("R", p.r_zb)?;
+        d.set_item("r_zb", p.r_zb)?;
         d.set_item("radius", p.radius)?;
         d.set_item("mass", p.mass)?;
         d.set_item("rho0", p.rho0)?;
@@ -289,8 +290,13 @@ impl Simulation {
         d.set_item("open", p.open)?;
         d.set_item("drag_speed_cap", p.drag_speed_cap)?;
         d.set_item("kernel", p.kernel.name())?;
-        d.set_item("last_dt", self.sim.last_dt)?;
         Ok(d)
+    }
+
+    /// The last time step taken (s); 0 before the first step.
+    #[getter]
+    fn last_dt(&self) -> f64 {
+        self.sim.last_dt
     }
 }
 

@@ -46,10 +46,10 @@ impl Tracker {
     }
 
     /// Run the stages on one frame's arrays (id order): positions (N, 2) float32, pressure,
-    /// density float32 and neighbor counts int32. `phi_hat` (float64, with `offset` in m)
+    /// density float32 and neighbor counts int32. `phi_hat` (float64, with `offset_c` in m)
     /// replaces the model's values. Returns a dict of what was run.
     #[pyo3(signature = (positions, pressure, density, neighbors, phi=true, truth=true,
-                        learned=true, fields=false, phi_hat=None, offset=0.0))]
+                        learned=true, fields=false, phi_hat=None, offset_c=0.0))]
     fn frame<'py>(
         &self,
         py: Python<'py>,
@@ -62,7 +62,7 @@ impl Tracker {
         learned: bool,
         fields: bool,
         phi_hat: Option<PyReadonlyArray1<'py, f64>>,
-        offset: f64,
+        offset_c: f64,
     ) -> PyResult<Bound<'py, PyDict>> {
         if positions.as_array().ncols() != 2 {
             return Err(PyValueError::new_err(format!(
@@ -85,7 +85,7 @@ impl Tracker {
             None => None,
         };
         let values = match given {
-            Some(v) => Values::Given { phi_hat: v, offset },
+            Some(v) => Values::Given { phi_hat: v, offset_c },
             None => Values::Model,
         };
         let stages = Stages {

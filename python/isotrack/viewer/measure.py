@@ -80,13 +80,13 @@ def measure_one(browser, scene: str, spacing: float | None, model: Path, seconds
 
 def register(subparsers) -> None:
     """Add `isotrack view-measure` to the CLI (cli.py's `_EXTRA`)."""
-    from isotrack.cliargs import positive_float
+    from isotrack.cliargs import positive_float, spacing_list
 
     p = subparsers.add_parser("view-measure", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter,
                               help="frames per second of the viewer in headless Chromium")
     p.add_argument("--scene", default="pool_mouse")
-    p.add_argument("--spacings", default=f"default,{0.02 / math.sqrt(7):.6f}",
+    p.add_argument("--spacings", type=spacing_list, default=f"default,{0.02 / math.sqrt(7):.6f}",
                    help="comma-separated particle spacings in metres ('default': the scene's)")
     p.add_argument("--model", type=Path, default=None,
                    help="model file (default: random 5-64-32-1)")
@@ -100,7 +100,7 @@ def register(subparsers) -> None:
 def measure(args) -> int:
     from playwright.sync_api import sync_playwright
 
-    spacings = [None if s.strip() == "default" else float(s) for s in args.spacings.split(",")]
+    spacings = args.spacings
     rows = []
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
         model = args.model or random_model(Path(tmp) / "random_proposed.safetensors")

@@ -204,8 +204,8 @@ class Session:
         origin, dx, shape = self._tracker().grid
         self._post({
             "type": "scene", "name": self.scene, "epoch": self.epoch, "n": len(self.sim),
-            "domain": list(p["domain"]), "open": bool(p["open"]), "d": p["d"], "h": p["h"],
-            "R": p["R"], "radius": p["radius"], "frame_dt": p["frame_dt"],
+            "domain": list(p.domain), "open": bool(p.open), "d": p.d, "h": p.h,
+            "R": p.r_zb, "radius": p.radius, "frame_dt": p.frame_dt,
             "grid": {"origin": list(origin), "dx": dx, "shape": list(shape)},
             "obstacles": [np.round(np.asarray(o, dtype=float), 5).tolist()
                           for o in self.sim.obstacles],
@@ -236,7 +236,7 @@ class Session:
             self._post(self._state_message())
             return False
         elif t == "drag":
-            x0, y0, x1, y1 = self.sim.params["domain"]
+            x0, y0, x1, y1 = self.sim.params.domain
             self.sim.set_drag(min(max(cmd["x"], x0 - 1), x1 + 1),
                               min(max(cmd["y"], y0 - 1), y1 + 1))
             self._release_drag = False
@@ -346,7 +346,7 @@ class Session:
                             self._release_drag = False
                     self._publish(self._frame(sim_ms))
                     if due:  # pace: k frames of simulated time per k·frame_dt/speed of wall time
-                        next_due = max(next_due + k * self.sim.params["frame_dt"] / self.speed,
+                        next_due = max(next_due + k * self.sim.params.frame_dt / self.speed,
                                        time.perf_counter() - 0.1)
                     elif not playing:
                         next_due = time.perf_counter()
