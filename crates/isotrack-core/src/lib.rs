@@ -14,6 +14,7 @@ pub mod mlp;
 pub mod model;
 pub mod narrowband;
 pub mod neighbors;
+pub mod pbf;
 pub mod scene;
 pub mod sph;
 pub mod tracker;
@@ -22,7 +23,7 @@ pub use error::{Error, Result};
 pub use kernels::Kernel;
 pub use levelset::{GridSpec, Method, Radius};
 pub use model::Model;
-pub use scene::Scene;
+pub use scene::{Scene, Solver};
 pub use sph::Simulation;
 pub use tracker::Tracker;
 

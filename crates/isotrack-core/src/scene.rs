@@ -27,6 +27,14 @@
 //!                               #   mirrored boundary pressure 2 p_i/ρ_i², bit for bit the
 //!                               #   solver of the study (`isotrack reproduce`); does not
 //!                               #   come to rest (~4 % of √(gH)).
+//! solver = "wcsph"              # "wcsph" (default): weakly compressible SPH, time step from
+//!                               #   the sound speed (~100 steps per frame at d = 0.02).
+//!                               # "pbf": position-based fluids (Macklin & Müller 2013; see
+//!                               #   `pbf`): a few substeps per frame from the velocity CFL,
+//!                               #   density-constraint iterations to a tolerance; for
+//!                               #   real-time use. Needs kernel = "wendland"; `viscosity`
+//!                               #   does not apply (PBF damps with XSPH), `sound_speed`
+//!                               #   only sets the default drag cap.
 //! [[fluid]]                     # one shape key each: rect, polygon or circle
 //! rect = { min = [0.0, 0.0], max = [0.5, 0.8] }
 //! velocity = [0.0, 0.0]
@@ -104,6 +112,38 @@ pub struct Physics {
     pub drag_speed_cap: Option<f64>,
     /// `"wendland"` or `"muller"` (see [`Kernel`]).
     pub kernel: Option<String>,
+    /// `"wcsph"` or `"pbf"` (see [`Solver`]).
+    pub solver: Option<String>,
+}
+
+/// Which time integrator advances the fluid (the scene's `physics.solver`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Solver {
+    /// `"wcsph"` (the default): weakly compressible SPH (`sph`), pressure from the equation of
+    /// state, time step limited by the sound speed.
+    #[default]
+    Wcsph,
+    /// `"pbf"`: position-based fluids (`pbf`), incompressibility by density-constraint
+    /// iterations, time step limited by the fluid's own speed.
+    Pbf,
+}
+
+impl Solver {
+    /// Every solver, the default first.
+    pub const ALL: [Solver; 2] = [Solver::Wcsph, Solver::Pbf];
+
+    /// The scene name of the solver (`"wcsph"`, `"pbf"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Solver::Wcsph => "wcsph",
+            Solver::Pbf => "pbf",
+        }
+    }
+
+    /// The solver of a scene name, `None` for an unknown one.
+    pub fn from_name(name: &str) -> Option<Solver> {
+        Solver::ALL.into_iter().find(|k| k.name() == name)
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -173,6 +213,8 @@ pub struct Params {
     pub drag_speed_cap: f64,
     /// Density and pressure-force kernels (`physics.kernel`, default Wendland C2).
     pub kernel: Kernel,
+    /// Time integrator (`physics.solver`, default WCSPH).
+    pub solver: Solver,
     /// Level-set particle radius r = 0.5 d and Zhu–Bridson radius R = 2 d (design.md §6).
     pub radius: f64,
     pub r_zb: f64,
@@ -334,6 +376,25 @@ impl Scene {
                 ))
             })?,
         };
+        let solver = match ph.solver.as_deref() {
+            None => Solver::default(),
+            Some(name) => Solver::from_name(name).ok_or_else(|| {
+                let allowed: Vec<String> = Solver::ALL.iter().map(|k| format!("\"{}\"", k.name())).collect();
+                scene_err(format!(
+                    "physics.solver must be one of {} (default \"{}\"), got {name:?}",
+                    allowed.join(", "),
+                    Solver::default().name()
+                ))
+            })?,
+        };
+        // The Müller kernels are kept only to reproduce the study's WCSPH runs bit for bit;
+        // PBF's constraint and its gradient are written for the normalised Wendland kernel.
+        if solver == Solver::Pbf && kernel != Kernel::Wendland {
+            return Err(scene_err(format!(
+                "physics.solver = \"pbf\" needs physics.kernel = \"wendland\", got \"{}\"",
+                kernel.name()
+            )));
+        }
         let params = Params {
             d,
             h: h_factor * d,
@@ -349,6 +410,7 @@ impl Scene {
             jitter,
             drag_speed_cap,
             kernel,
+            solver,
             radius: 0.5 * d,
             r_zb: 2.0 * d,
         };
@@ -585,6 +647,36 @@ rect = { min = [0.0, 0.0], max = [0.5, 0.5] }
             .unwrap_err()
             .to_string();
         assert!(e.contains("string"), "{e}");
+    }
+
+    #[test]
+    fn solver_defaults_to_wcsph_and_pbf_is_selectable() {
+        assert_eq!(Scene::parse(MIN, None).unwrap().params.solver, Solver::Wcsph);
+        for (name, k) in [("wcsph", Solver::Wcsph), ("pbf", Solver::Pbf)] {
+            let text = format!("{MIN}[physics]\nsolver = \"{name}\"\n");
+            assert_eq!(Scene::parse(&text, None).unwrap().params.solver, k);
+            assert_eq!(k.name(), name);
+        }
+    }
+
+    #[test]
+    fn unknown_solver_is_an_error_naming_the_allowed_values() {
+        for bad in ["\"dfsph\"", "\"PBF\"", "\"\""] {
+            let text = format!("{MIN}[physics]\nsolver = {bad}\n");
+            let e = Scene::parse(&text, None).unwrap_err().to_string();
+            assert!(
+                e.contains("physics.solver") && e.contains("\"wcsph\"") && e.contains("\"pbf\""),
+                "{e}"
+            );
+        }
+        let e = Scene::parse(&format!("{MIN}[physics]\nsolver = 1\n"), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("string"), "{e}");
+        // PBF with the study's Müller kernels is refused, naming both settings.
+        let text = format!("{MIN}[physics]\nsolver = \"pbf\"\nkernel = \"muller\"\n");
+        let e = Scene::parse(&text, None).unwrap_err().to_string();
+        assert!(e.contains("physics.kernel") && e.contains("pbf"), "{e}");
     }
 
     #[test]

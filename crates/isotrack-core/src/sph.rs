@@ -46,18 +46,22 @@
 //!
 //! Every per-particle result is a sum over that particle's neighbors in a fixed order, so
 //! the results are bit-identical for any number of threads.
+//!
+//! With `physics.solver = "pbf"` a step is instead one substep of position-based fluids
+//! (`crate::pbf`, which reuses this module's sort, neighbor lists, drag and safety
+//! projection); the dispatch is in `step_inner`.
 
 use crate::boundary::Boundary;
 use crate::error::{Error, Result};
 use crate::geometry::Polygon;
 use crate::kernels::{Kernel, Kernels};
 use crate::neighbors::{CellGrid, NeighborRanges};
-use crate::scene::{DragPath, Params, Scene};
+use crate::scene::{DragPath, Params, Scene, Solver};
 use rayon::prelude::*;
 
 /// Particles per chunk of the neighbor-list pass (fixed, so results do not depend on the
 /// thread count).
-const CHUNK: usize = 512;
+pub(crate) const CHUNK: usize = 512;
 /// Cells per support radius of the fluid neighbor grid.
 const FLUID_REACH: usize = 2;
 /// CFL number: `dt ≤ CFL · h / (c + v_max)`.
@@ -127,26 +131,26 @@ pub struct Simulation {
     pub obstacles: Vec<Polygon>,
     drags: Vec<DragPath>,
     live: Option<LiveDrag>,
-    boundary: Boundary,
+    pub(crate) boundary: Boundary,
     grid: CellGrid,
     // Cell-ordered state and per-step values.
-    x: Vec<[f32; 2]>,
-    v: Vec<[f32; 2]>,
-    id: Vec<u32>,
-    rho: Vec<f32>,
-    p: Vec<f32>,
+    pub(crate) x: Vec<[f32; 2]>,
+    pub(crate) v: Vec<[f32; 2]>,
+    pub(crate) id: Vec<u32>,
+    pub(crate) rho: Vec<f32>,
+    pub(crate) p: Vec<f32>,
     nnb: Vec<u32>,
     acc: Vec<[f32; 2]>,
     /// Per particle `[p/ρ², 1/ρ]` for the force pass.
     aux: Vec<[f32; 2]>,
-    active: Vec<u8>,
+    pub(crate) active: Vec<u8>,
     // Scratch for sorting.
     keys: Vec<u32>,
     order: Vec<u32>,
-    tmp2: Vec<[f32; 2]>,
+    pub(crate) tmp2: Vec<[f32; 2]>,
     tmp_id: Vec<u32>,
     // Neighbor lists, per chunk of CHUNK particles (reused, so no per-step allocation).
-    fl_chunks: Vec<ChunkLists>,
+    pub(crate) fl_chunks: Vec<ChunkLists>,
     // Snapshots by id.
     pub x_by_id: Vec<[f32; 2]>,
     pub v_by_id: Vec<[f32; 2]>,
@@ -162,15 +166,17 @@ pub struct Simulation {
     pub steps: u64,
     /// The last time step, s.
     pub last_dt: f64,
+    /// Position-based-fluids scratch and per-step statistics (empty under WCSPH).
+    pub(crate) pbf: crate::pbf::PbfState,
 }
 
 #[derive(Default, Clone)]
-struct ChunkLists {
+pub(crate) struct ChunkLists {
     /// Offsets into `fluid` per particle of the chunk (len = chunk len + 1).
-    fstart: Vec<u32>,
-    fluid: Vec<u32>,
-    bstart: Vec<u32>,
-    bnd: Vec<u32>,
+    pub(crate) fstart: Vec<u32>,
+    pub(crate) fluid: Vec<u32>,
+    pub(crate) bstart: Vec<u32>,
+    pub(crate) bnd: Vec<u32>,
 }
 
 impl Simulation {
@@ -231,6 +237,10 @@ impl Simulation {
             Kernel::Wendland => lattice_norm(&kernels, params.d as f32),
             Kernel::Muller => 1.0,
         };
+        let pbf = match params.solver {
+            Solver::Wcsph => crate::pbf::PbfState::default(),
+            Solver::Pbf => crate::pbf::PbfState::new(n, &params, &kernels, kernel_norm),
+        };
         let mut sim = Simulation {
             params,
             kernels,
@@ -264,6 +274,7 @@ impl Simulation {
             frame: 0,
             steps: 0,
             last_dt: 0.0,
+            pbf,
         };
         // Density, pressure and neighbor counts of the initial state.
         sim.sort_and_neighbors();
@@ -417,6 +428,9 @@ impl Simulation {
     }
 
     fn step_inner(&mut self, t_end: f64) -> Result<()> {
+        if self.params.solver == Solver::Pbf {
+            return self.pbf_step(t_end);
+        }
         // Density and neighbors of the current positions are already known after the last
         // step's sort (done at the end of each step, so snapshots are consistent).
         self.forces();
@@ -431,7 +445,7 @@ impl Simulation {
     }
 
     /// Sort by cell, build neighbor lists and compute density, pressure and counts.
-    fn sort_and_neighbors(&mut self) {
+    pub(crate) fn sort_and_neighbors(&mut self) {
         let grid = &mut self.grid;
         self.keys.clear();
         let g: &CellGrid = grid;
@@ -588,14 +602,14 @@ impl Simulation {
     }
 
     fn time_step(&self, t_end: f64) -> f64 {
+        let pr = &self.params;
+        let c = pr.k.sqrt();
         let (vmax2, amax2) = self
             .v
             .par_iter()
             .zip(self.acc.par_iter())
             .map(|(v, a)| ((v[0] * v[0] + v[1] * v[1]) as f64, (a[0] * a[0] + a[1] * a[1]) as f64))
             .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)));
-        let pr = &self.params;
-        let c = pr.k.sqrt();
         let mut dt = CFL * pr.h / (c + vmax2.sqrt());
         if amax2 > 0.0 {
             dt = dt.min(0.25 * (pr.h / amax2.sqrt()).sqrt());
@@ -603,6 +617,11 @@ impl Simulation {
         if pr.mu > 0.0 {
             dt = dt.min(0.125 * pr.h * pr.h * pr.rho0 / pr.mu);
         }
+        self.clip_to_frame(dt, t_end)
+    }
+
+    /// `dt` clipped so that the step ends exactly on the frame boundary `t_end`.
+    pub(crate) fn clip_to_frame(&self, dt: f64, t_end: f64) -> f64 {
         let remaining = t_end - self.time;
         if remaining <= dt * 1.05 {
             remaining.max(0.0)
@@ -614,7 +633,7 @@ impl Simulation {
         }
     }
 
-    fn apply_drag(&mut self, dt: f64) {
+    pub(crate) fn apply_drag(&mut self, dt: f64) {
         let Some(drag) = self.drag_at(self.time) else {
             self.active.iter_mut().for_each(|a| *a = 0);
             return;
@@ -650,14 +669,8 @@ impl Simulation {
 
     fn integrate(&mut self, dt: f64) {
         let dt = dt as f32;
-        let pr = &self.params;
-        let (lo, hi) = (
-            [pr.domain_min[0] as f32, pr.domain_min[1] as f32],
-            [pr.domain_max[0] as f32, pr.domain_max[1] as f32],
-        );
-        let open = pr.open;
+        let walls = Walls::of(&self.params);
         let obstacles = &self.obstacles;
-        let eps = (1e-3 * pr.d) as f32;
         self.x
             .par_iter_mut()
             .zip(self.v.par_iter_mut())
@@ -667,38 +680,18 @@ impl Simulation {
                 v[1] += a[1] * dt;
                 x[0] += v[0] * dt;
                 x[1] += v[1] * dt;
-                if !open {
-                    // Safety projection: the boundary particles should already stop the fluid;
-                    // this only catches a rare particle that got through, without adding energy.
-                    for ax in 0..2 {
-                        if x[ax] < lo[ax] + eps {
-                            x[ax] = lo[ax] + eps;
-                            v[ax] = v[ax].max(0.0);
-                        } else if x[ax] > hi[ax] - eps {
-                            x[ax] = hi[ax] - eps;
-                            v[ax] = v[ax].min(0.0);
-                        }
-                    }
-                }
-                for o in obstacles {
-                    let q = [x[0] as f64, x[1] as f64];
-                    if o.contains(q) {
-                        let (c, dist) = o.closest_boundary_point(q);
-                        let n = if dist > 0.0 {
-                            [(c[0] - q[0]) / dist, (c[1] - q[1]) / dist]
-                        } else {
-                            [0.0, 1.0]
-                        };
-                        x[0] = (c[0] + n[0] * eps as f64) as f32;
-                        x[1] = (c[1] + n[1] * eps as f64) as f32;
-                        let vn = v[0] * n[0] as f32 + v[1] * n[1] as f32;
-                        if vn < 0.0 {
-                            v[0] -= vn * n[0] as f32;
-                            v[1] -= vn * n[1] as f32;
-                        }
-                    }
-                }
+                walls.project(x, v, obstacles);
             });
+    }
+
+    /// The safety projection of every particle out of walls and obstacles (see [`Walls`]).
+    pub(crate) fn project_all(&mut self) {
+        let walls = Walls::of(&self.params);
+        let obstacles = &self.obstacles;
+        self.x
+            .par_iter_mut()
+            .zip(self.v.par_iter_mut())
+            .for_each(|(x, v)| walls.project(x, v, obstacles));
     }
 
     /// Copy the cell-ordered arrays into id order.
@@ -736,6 +729,63 @@ impl Simulation {
     }
 }
 
+/// The box walls and the margin of the safety projection.
+#[derive(Clone, Copy)]
+struct Walls {
+    lo: [f32; 2],
+    hi: [f32; 2],
+    open: bool,
+    eps: f32,
+}
+
+impl Walls {
+    fn of(pr: &Params) -> Walls {
+        Walls {
+            lo: [pr.domain_min[0] as f32, pr.domain_min[1] as f32],
+            hi: [pr.domain_max[0] as f32, pr.domain_max[1] as f32],
+            open: pr.open,
+            eps: (1e-3 * pr.d) as f32,
+        }
+    }
+
+    /// Safety projection: the boundary particles should already stop the fluid; this only
+    /// catches a rare particle that got through, without adding energy (the velocity into
+    /// the wall or obstacle is removed, nothing is reflected).
+    #[inline(always)]
+    fn project(&self, x: &mut [f32; 2], v: &mut [f32; 2], obstacles: &[Polygon]) {
+        let (lo, hi, eps) = (self.lo, self.hi, self.eps);
+        if !self.open {
+            for ax in 0..2 {
+                if x[ax] < lo[ax] + eps {
+                    x[ax] = lo[ax] + eps;
+                    v[ax] = v[ax].max(0.0);
+                } else if x[ax] > hi[ax] - eps {
+                    x[ax] = hi[ax] - eps;
+                    v[ax] = v[ax].min(0.0);
+                }
+            }
+        }
+        for o in obstacles {
+            let q = [x[0] as f64, x[1] as f64];
+            if o.contains(q) {
+                let (c, dist) = o.closest_boundary_point(q);
+                let n = if dist > 0.0 {
+                    [(c[0] - q[0]) / dist, (c[1] - q[1]) / dist]
+                } else {
+                    [0.0, 1.0]
+                };
+                x[0] = (c[0] + n[0] * eps as f64) as f32;
+                x[1] = (c[1] + n[1] * eps as f64) as f32;
+                let vn = v[0] * n[0] as f32 + v[1] * n[1] as f32;
+                if vn < 0.0 {
+                    v[0] -= vn * n[0] as f32;
+                    v[1] -= vn * n[1] as f32;
+                }
+            }
+        }
+    }
+}
+
 /// `1 / (d² Σ W)` over the square lattice of spacing `d` (self included), so that the lattice
 /// the fluid starts on, and a particle at a flat wall of boundary samples, sum to ρ0. The
 /// Wendland sum at `h = 2.8 d` is 1.0067: unnormalised, the fluid starts 0.67 % over-dense
@@ -762,7 +812,7 @@ pub const SERIAL_MAX: usize = 2048;
 /// Runs `f` on a worker of rayon's global pool (directly when already on one), or for
 /// small systems on the one thread of a private pool, where every parallel pass runs
 /// inline. Results do not depend on the pool (every pass is deterministic).
-fn pool_run<R: Send>(n: usize, f: impl FnOnce() -> R + Send) -> R {
+pub(crate) fn pool_run<R: Send>(n: usize, f: impl FnOnce() -> R + Send) -> R {
     if rayon::current_thread_index().is_some() {
         f()
     } else if n < SERIAL_MAX && rayon::current_num_threads() > 1 {

@@ -1,0 +1,383 @@
+//! Position-based fluids (Macklin & Müller 2013), the large-step solver of
+//! `physics.solver = "pbf"` (design.md, "The PBF solver"). Units: positions m, velocities
+//! m/s, time s, density kg/m² (2D), pressure kg/s² (2D: force per unit length, the unit of
+//! WCSPH's `p = k(ρ − ρ0)`).
+//!
+//! One call of [`Simulation::pbf_step`] is one substep:
+//! 1. the time step from the velocity CFL, `dt = min(frame_dt / MIN_SUBSTEPS,
+//!    CFL · h / (v_max + |g| dt))`, clipped so frames land exactly on multiples of `frame_dt`
+//!    (no sound speed: the constraint solve replaces the stiff equation of state);
+//! 2. the mouse drag blends velocities (as in WCSPH), gravity is added, positions predicted
+//!    `x* = x + v dt`;
+//! 3. one sort and neighbor search at `x*` (the WCSPH pass of `sph`, lists of `r < h`,
+//!    kept through the iterations);
+//! 4. Jacobi iterations of the density constraint `C_i = ρ_i/ρ0 − 1`, unilateral (only
+//!    `C_i > 0` acts: a free surface is not pulled together, so no tensile clumping and no
+//!    `s_corr` term is needed): `λ_i = −C_i / (Σ_k |∇_k C_i|² + ε)` and
+//!    `Δx_i = Σ_j (m/ρ0)(λ_i + λ_j) ∇W_ij + Σ_b (ψ_b/ρ0) λ_i ∇W_ib`, the boundary samples of
+//!    `boundary` (Akinci et al. 2012) entering the density as `ψ_b W_ib` and the constraint
+//!    gradient as fixed particles (so walls and obstacles do not leak). Iterations run until
+//!    the mean compression `mean_i max(C_i, 0)` is at most `TOLERANCE` (at least
+//!    `MIN_ITERATIONS`, at most `MAX_ITERATIONS`); the stopping density pass is also the
+//!    step's density;
+//! 5. velocity from the positions, `v = (x − x_old)/dt` (computed as `v* + (x − x*)/dt`),
+//!    XSPH viscosity `v_i += c Σ_j (2m/(ρ_i + ρ_j)) (v_j − v_i) W_ij`, and the safety
+//!    projection out of walls and obstacles of `sph`.
+//!
+//! The state fields keep the WCSPH meaning. `ρ` is the SPH summation density at the end of
+//! the iterations (same kernel, normalisation and boundary share as WCSPH). `p` is the
+//! pressure that the constraint applied, `p_i = −ρ0 Σ_iterations λ_i / dt²` (≥ 0): the
+//! position correction `(m/ρ0)(λ_i + λ_j)∇W` is the symmetric SPH pressure acceleration
+//! `−m(p_i/ρ_i² + p_j/ρ_j²)∇W` times `dt²` with `p = −ρ0 λ / dt²`, so at rest `p` is the
+//! hydrostatic `ρ0 g z` (`tests/pbf.rs`). The WCSPH equation of state `k(ρ − ρ0)` would not
+//! be: the iterations leave the fluid a different (smaller, tolerance-set) compression than
+//! the equation of state with the scene's k, so `k(ρ − ρ0)` would mis-state the pressure by
+//! that ratio.
+//!
+//! Every per-particle value is a sum over the particle's neighbor list in a fixed order, and
+//! every reduction is either a max or a sum of per-chunk partial sums taken in chunk order
+//! over fixed chunks, so results are bit-identical for any number of threads.
+
+use crate::kernels::Kernels;
+use crate::scene::Params;
+use crate::sph::{Simulation, CHUNK};
+use rayon::prelude::*;
+
+/// The fixed settings of the PBF solver (recorded in run files as `solver_settings`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PbfSettings {
+    /// Velocity CFL number: `dt ≤ cfl · h / v_max`.
+    pub cfl: f64,
+    /// At least this many substeps per displayed frame (`dt ≤ frame_dt / min_substeps`).
+    pub min_substeps: u32,
+    /// Constraint iterations per substep, at least and at most.
+    pub min_iterations: u32,
+    pub max_iterations: u32,
+    /// Stop iterating once the mean compression `mean max(ρ/ρ0 − 1, 0)` is at most this.
+    pub tolerance: f64,
+    /// Constraint-force mixing `ε` as a fraction of `Σ|∇C|²` of a full-lattice particle.
+    pub relaxation: f64,
+    /// XSPH viscosity coefficient `c` (dimensionless).
+    pub xsph: f64,
+}
+
+impl Default for PbfSettings {
+    fn default() -> Self {
+        SETTINGS
+    }
+}
+
+/// The settings every PBF simulation uses. Chosen on the resting pool of `tests/pbf.rs`
+/// (0.3 m deep, d = 0.02 and 0.01), measured: a looser tolerance (0.3 %, 1 %) lets the
+/// iteration count vary from substep to substep and the pool jitters (mean speed 0.7 % and
+/// 3.8 % of `√(gH)` at d = 0.02); more substeps per frame (4, 6) cost more neighbor searches
+/// and did not cut the iterations in proportion; XSPH 0.02 → 0.05 took the d = 0.02 pool
+/// from 0.26 % to 0.18 %, 0.1 made it no calmer. The dam-break front hardly moves with any
+/// of them (within 0.5 %).
+pub const SETTINGS: PbfSettings = PbfSettings {
+    cfl: 0.4,
+    min_substeps: 2,
+    min_iterations: 2,
+    max_iterations: 50,
+    tolerance: 1e-3,
+    relaxation: 0.01,
+    xsph: 0.05,
+};
+
+/// PBF scratch (cell order, like the state) and statistics of the last substep.
+#[derive(Default, Clone)]
+pub(crate) struct PbfState {
+    /// Predicted positions `x*` after the sort, m.
+    xs: Vec<[f32; 2]>,
+    /// `λ_i` of the current iteration and `Σ λ_i` over the substep's iterations.
+    lambda: Vec<f32>,
+    lam_sum: Vec<f32>,
+    /// `ε`, 1/m² (as `Σ|∇C|²`).
+    eps: f32,
+    settings: PbfSettings,
+    /// Iterations of the last substep and in all.
+    pub(crate) last_iterations: u32,
+    pub(crate) total_iterations: u64,
+    /// Mean compression after the last substep's iterations.
+    pub(crate) last_error: f64,
+}
+
+impl PbfState {
+    pub(crate) fn new(n: usize, pr: &Params, kern: &Kernels, norm: f32) -> PbfState {
+        let st = SETTINGS;
+        PbfState {
+            settings: st,
+            xs: vec![[0.0; 2]; n],
+            lambda: vec![0.0; n],
+            lam_sum: vec![0.0; n],
+            eps: (st.relaxation * lattice_grad2(pr, kern, norm)) as f32,
+            last_iterations: 0,
+            total_iterations: 0,
+            last_error: 0.0,
+        }
+    }
+}
+
+/// `Σ_j |∇_j C_i|²` of a particle inside the square lattice of spacing d (its own gradient
+/// is zero there by symmetry): the scale of the constraint's denominator.
+fn lattice_grad2(pr: &Params, kern: &Kernels, norm: f32) -> f64 {
+    let d = pr.d;
+    let n = (pr.h / d).ceil() as i32 + 1;
+    let c = (pr.mass / pr.rho0) * (kern.wendland_grad_coef() * norm) as f64;
+    let mut s = 0.0;
+    for j in -n..=n {
+        for i in -n..=n {
+            let r = ((i * i + j * j) as f64).sqrt() * d;
+            let q = (1.0 - r / pr.h).max(0.0);
+            let g = c * q * q * q * r;
+            s += g * g;
+        }
+    }
+    s
+}
+
+/// `(1 − q)₊` and the Wendland shape `(1 − q)₊⁴(1 + 4q)` at distance `r`. Pairs of the
+/// lists may have moved past `h` during the iterations, hence the clamp.
+#[inline(always)]
+fn wendland(r: f32, inv_h: f32) -> (f32, f32) {
+    let q = r * inv_h;
+    let t = (1.0 - q).max(0.0);
+    let t2 = t * t;
+    (t, t2 * t2 * (1.0 + 4.0 * q))
+}
+
+impl Simulation {
+    /// Iterations of the last PBF substep (0 under WCSPH).
+    pub fn pbf_last_iterations(&self) -> u32 {
+        self.pbf.last_iterations
+    }
+
+    /// Constraint iterations of all PBF substeps so far (0 under WCSPH).
+    pub fn pbf_total_iterations(&self) -> u64 {
+        self.pbf.total_iterations
+    }
+
+    /// Mean compression `mean max(ρ/ρ0 − 1, 0)` left by the last PBF substep.
+    pub fn pbf_last_error(&self) -> f64 {
+        self.pbf.last_error
+    }
+
+    /// One PBF substep, ending at most at `t_end` (the next frame boundary).
+    pub(crate) fn pbf_step(&mut self, t_end: f64) -> crate::Result<()> {
+        let pr = &self.params;
+        let st = self.pbf.settings;
+        let g = [pr.gravity[0] as f32, pr.gravity[1] as f32];
+        let gmag = (pr.gravity[0].powi(2) + pr.gravity[1].powi(2)).sqrt();
+        let vmax = self
+            .v
+            .par_iter()
+            .map(|v| (v[0] * v[0] + v[1] * v[1]) as f64)
+            .reduce(|| 0.0, f64::max)
+            .sqrt();
+        let mut dt = pr.frame_dt / st.min_substeps as f64;
+        // The speed the step may reach: what the particles have plus what gravity adds.
+        let vlim = vmax + gmag * dt;
+        if vlim > 0.0 {
+            dt = dt.min(st.cfl * pr.h / vlim);
+        }
+        let dt = self.clip_to_frame(dt, t_end);
+        self.apply_drag(dt);
+        let dtf = dt as f32;
+        self.x.par_iter_mut().zip(self.v.par_iter_mut()).for_each(|(x, v)| {
+            v[0] += g[0] * dtf;
+            v[1] += g[1] * dtf;
+            x[0] += v[0] * dtf;
+            x[1] += v[1] * dtf;
+        });
+        // One neighbor search per substep, at the predicted positions.
+        self.sort_and_neighbors();
+        self.pbf.xs.copy_from_slice(&self.x);
+        self.pbf.lam_sum.iter_mut().for_each(|l| *l = 0.0);
+        let mut iters = 0u32;
+        let err = loop {
+            let err = self.pbf_lambda();
+            if iters >= st.max_iterations || (iters >= st.min_iterations && err <= st.tolerance) {
+                break err;
+            }
+            self.pbf_correct();
+            iters += 1;
+        };
+        self.pbf.last_iterations = iters;
+        self.pbf.total_iterations += iters as u64;
+        self.pbf.last_error = err;
+        // v = (x − x_old)/dt = v* + (x − x*)/dt.
+        let inv_dt = 1.0 / dtf;
+        self.v
+            .par_iter_mut()
+            .zip(self.x.par_iter().zip(self.pbf.xs.par_iter()))
+            .for_each(|(v, (x, xs))| {
+                v[0] += (x[0] - xs[0]) * inv_dt;
+                v[1] += (x[1] - xs[1]) * inv_dt;
+            });
+        self.pbf_xsph();
+        self.project_all();
+        // The pressure the constraint applied (see the module header), clamped like WCSPH's.
+        let p_scale = -(self.params.rho0 / (dt * dt)) as f32;
+        self.p
+            .par_iter_mut()
+            .zip(self.pbf.lam_sum.par_iter())
+            .for_each(|(p, &l)| *p = (p_scale * l).max(0.0));
+        self.time += dt;
+        self.steps += 1;
+        self.last_dt = dt;
+        Ok(())
+    }
+
+    /// Density, constraint and `λ` of every particle at the current positions (fixed
+    /// neighbor lists); returns the mean compression `mean max(ρ/ρ0 − 1, 0)`.
+    fn pbf_lambda(&mut self) -> f64 {
+        let kern = self.kernels;
+        let w_coef = kern.wendland_coef() * self.kernel_norm;
+        let m = self.params.mass as f32;
+        let rho0 = self.params.rho0 as f32;
+        let inv_rho0 = 1.0 / rho0;
+        let m_w = m * w_coef;
+        let inv_h = kern.inv_h();
+        let c_grad = kern.wendland_grad_coef() * self.kernel_norm;
+        // ∇_j C_i = −(m/ρ0) ∇W_ij: the factor of (x_i − x_j) is cg·(1 − q)³.
+        let cg = m * inv_rho0 * c_grad;
+        let cgb = inv_rho0 * c_grad;
+        let eps = self.pbf.eps;
+        let (x, bnd, chunks) = (&self.x, &self.boundary, &self.fl_chunks);
+        let parts: Vec<f64> = self
+            .rho
+            .par_chunks_mut(CHUNK)
+            .zip(self.pbf.lambda.par_chunks_mut(CHUNK))
+            .zip(chunks.par_iter())
+            .enumerate()
+            .map(|(ci, ((rho, lam), lists))| {
+                let mut err = 0.0f64;
+                for k in 0..rho.len() {
+                    let i = ci * CHUNK + k;
+                    let xi = x[i];
+                    // Self term: the shape is 1 at r = 0.
+                    let mut w = 1.0f32;
+                    let mut gi = [0.0f32; 2];
+                    let mut g2 = 0.0f32;
+                    for &j in &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize] {
+                        let xj = x[j as usize];
+                        let dx = [xi[0] - xj[0], xi[1] - xj[1]];
+                        let r2 = dx[0] * dx[0] + dx[1] * dx[1];
+                        let (t, s) = wendland(r2.sqrt(), inv_h);
+                        w += s;
+                        let f = cg * t * t * t;
+                        gi[0] += f * dx[0];
+                        gi[1] += f * dx[1];
+                        g2 += f * f * r2;
+                    }
+                    let mut wb = 0.0f32;
+                    for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
+                        let b = b as usize;
+                        let xb = bnd.x[b];
+                        let dx = [xi[0] - xb[0], xi[1] - xb[1]];
+                        let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
+                        let (t, s) = wendland(r, inv_h);
+                        wb += bnd.psi[b] * s;
+                        let f = cgb * bnd.psi[b] * t * t * t;
+                        gi[0] += f * dx[0];
+                        gi[1] += f * dx[1];
+                    }
+                    let dens = m_w * w + w_coef * wb;
+                    rho[k] = dens;
+                    let c = dens * inv_rho0 - 1.0;
+                    lam[k] = if c > 0.0 {
+                        err += c as f64;
+                        -c / (gi[0] * gi[0] + gi[1] * gi[1] + g2 + eps)
+                    } else {
+                        0.0
+                    };
+                }
+                err
+            })
+            .collect();
+        // Chunk order, whatever the thread count.
+        parts.iter().sum::<f64>() / self.x.len().max(1) as f64
+    }
+
+    /// One Jacobi position correction from the current `λ` (all particles at once).
+    fn pbf_correct(&mut self) {
+        let kern = self.kernels;
+        let m = self.params.mass as f32;
+        let inv_rho0 = 1.0 / self.params.rho0 as f32;
+        let inv_h = kern.inv_h();
+        let c_grad = kern.wendland_grad_coef() * self.kernel_norm;
+        let cg = m * inv_rho0 * c_grad;
+        let cgb = inv_rho0 * c_grad;
+        let (x, bnd, chunks, lam) = (&self.x, &self.boundary, &self.fl_chunks, &self.pbf.lambda);
+        self.tmp2
+            .par_chunks_mut(CHUNK)
+            .zip(self.pbf.lam_sum.par_chunks_mut(CHUNK))
+            .zip(chunks.par_iter())
+            .enumerate()
+            .for_each(|(ci, ((out, lsum), lists))| {
+                for k in 0..out.len() {
+                    let i = ci * CHUNK + k;
+                    let (xi, li) = (x[i], lam[i]);
+                    let mut d = [0.0f32; 2];
+                    for &j in &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize] {
+                        let j = j as usize;
+                        let xj = x[j];
+                        let dx = [xi[0] - xj[0], xi[1] - xj[1]];
+                        let (t, _) = wendland((dx[0] * dx[0] + dx[1] * dx[1]).sqrt(), inv_h);
+                        let f = cg * t * t * t * (li + lam[j]);
+                        d[0] += f * dx[0];
+                        d[1] += f * dx[1];
+                    }
+                    if li != 0.0 {
+                        for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
+                            let b = b as usize;
+                            let xb = bnd.x[b];
+                            let dx = [xi[0] - xb[0], xi[1] - xb[1]];
+                            let (t, _) = wendland((dx[0] * dx[0] + dx[1] * dx[1]).sqrt(), inv_h);
+                            let f = cgb * bnd.psi[b] * t * t * t * li;
+                            d[0] += f * dx[0];
+                            d[1] += f * dx[1];
+                        }
+                    }
+                    out[k] = [xi[0] + d[0], xi[1] + d[1]];
+                    lsum[k] += li;
+                }
+            });
+        std::mem::swap(&mut self.x, &mut self.tmp2);
+    }
+
+    /// XSPH viscosity with the symmetric weight `2m/(ρ_i + ρ_j)`, so linear momentum is
+    /// conserved pair by pair.
+    fn pbf_xsph(&mut self) {
+        let c = self.pbf.settings.xsph as f32;
+        if c == 0.0 {
+            return;
+        }
+        let kern = self.kernels;
+        let cw = 2.0 * self.params.mass as f32 * kern.wendland_coef() * self.kernel_norm * c;
+        let inv_h = kern.inv_h();
+        let (x, v, rho, chunks) = (&self.x, &self.v, &self.rho, &self.fl_chunks);
+        self.tmp2
+            .par_chunks_mut(CHUNK)
+            .zip(chunks.par_iter())
+            .enumerate()
+            .for_each(|(ci, (out, lists))| {
+                for k in 0..out.len() {
+                    let i = ci * CHUNK + k;
+                    let (xi, vi, ri) = (x[i], v[i], rho[i]);
+                    let mut dv = [0.0f32; 2];
+                    for &j in &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize] {
+                        let j = j as usize;
+                        let xj = x[j];
+                        let dx = [xi[0] - xj[0], xi[1] - xj[1]];
+                        let (_, s) = wendland((dx[0] * dx[0] + dx[1] * dx[1]).sqrt(), inv_h);
+                        let f = cw * s / (ri + rho[j]);
+                        dv[0] += f * (v[j][0] - vi[0]);
+                        dv[1] += f * (v[j][1] - vi[1]);
+                    }
+                    out[k] = [vi[0] + dv[0], vi[1] + dv[1]];
+                }
+            });
+        std::mem::swap(&mut self.v, &mut self.tmp2);
+    }
+}

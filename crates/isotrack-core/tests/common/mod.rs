@@ -1,0 +1,56 @@
+//! Shared by the physics tests: the dam-break surge-front data of Martin & Moyce (1952)
+//! and the column that reproduces their experiment.
+#![allow(dead_code)]
+
+use isotrack_core::{Scene, Simulation};
+
+/// Martin & Moyce (1952), "Part IV. An experimental study of the collapse of liquid columns
+/// on a rigid horizontal plane", Phil. Trans. R. Soc. A 244, 312–324, Fig. 3: the surge front
+/// of a column of width a = 2.25 in and height 2a (n² = 2), as (T, Z) with T = t·√(2g/a) and
+/// Z = x/a (x from the back wall).
+pub const MARTIN_MOYCE_N2_2: [(f64, f64); 9] = [
+    (0.832, 1.217),
+    (1.219, 1.474),
+    (1.997, 2.292),
+    (2.547, 2.995),
+    (3.345, 4.134),
+    (4.034, 4.944),
+    (4.418, 5.881),
+    (5.091, 6.980),
+    (5.685, 7.945),
+];
+
+/// The column of Martin & Moyce's n² = 2 experiment, a = 0.3 m wide and 0.6 m high, in a
+/// 3 m × 1 m tank, under `physics` (empty: WCSPH defaults).
+pub fn column(spacing: f64, physics: &str) -> String {
+    format!(
+        "name = \"column\"\nspacing = {spacing}\n{physics}[domain]\nmin = [0.0, 0.0]\nmax = [3.0, 1.0]\n\
+         [[fluid]]\nrect = {{ min = [0.0, 0.0], max = [0.3, 0.6] }}\n"
+    )
+}
+
+/// (T, Z) of the simulated surge front, one per frame until Z = 8.
+pub fn surge(text: &str) -> (Simulation, Vec<(f64, f64)>) {
+    let a: f64 = 0.3;
+    let scene = Scene::parse(text, None).unwrap();
+    let mut sim = Simulation::new(&scene, 0).unwrap();
+    let mut out = vec![(0.0, 1.0)];
+    let scale = (2.0 * 9.81 / a).sqrt();
+    while out.last().unwrap().1 < 8.0 && sim.time < 2.0 {
+        sim.step_frame().unwrap();
+        let front = sim.x_by_id.iter().map(|x| x[0] as f64).fold(f64::MIN, f64::max);
+        out.push((sim.time * scale, front / a));
+    }
+    (sim, out)
+}
+
+/// Z of the simulated front at T (linear between frames).
+pub fn front_at(series: &[(f64, f64)], t: f64) -> f64 {
+    for w in series.windows(2) {
+        if t <= w[1].0 {
+            let u = (t - w[0].0) / (w[1].0 - w[0].0);
+            return w[0].1 + u * (w[1].1 - w[0].1);
+        }
+    }
+    series.last().unwrap().1
+}
