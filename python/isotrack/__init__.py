@@ -13,7 +13,7 @@ import numpy as np
 
 from . import _core
 from ._arrays import float_array, grid_args, length, positions_array
-from .scenes import builtin_names, scene_text, with_kernel
+from .scenes import builtin_names, scene_text, with_kernel, with_solver
 
 __version__ = _core.__version__
 FEATURES = ("x", "y", "p", "rho", "N")
@@ -121,14 +121,16 @@ class Simulation(_core.Simulation):
 
     @classmethod
     def from_scene(cls, scene: str | Path, spacing: float | None = None, seed: int = 0,
-                   kernel: str | None = None) -> Simulation:
+                   kernel: str | None = None, solver: str | None = None) -> Simulation:
         """A simulation of a built-in scene name or a TOML path; `spacing` (m) overrides d,
-        `kernel` the scene's `[physics] kernel` ("wendland", the default, or "muller")."""
+        `kernel` the scene's `[physics] kernel` ("wendland", the default, or "muller") and
+        `solver` its `[physics] solver` ("wcsph", the default, or "pbf")."""
         if spacing is not None:
             spacing = length(spacing, "spacing")
         if int(seed) < 0:
             raise ValueError(f"seed must be non-negative, got {seed}")
-        return cls(with_kernel(scene_text(scene), kernel), spacing, int(seed))
+        text = with_solver(with_kernel(scene_text(scene), kernel), solver)
+        return cls(text, spacing, int(seed))
 
     @classmethod
     def from_state(cls, scene: str | Path, positions, velocities, spacing: float | None = None

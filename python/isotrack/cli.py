@@ -39,6 +39,7 @@ def cmd_simulate(args) -> int:
         out = simulate_to_h5(
             args.scene, args.out, frames=args.frames, spacing=args.spacing, seed=args.seed,
             force=args.force, resume=args.resume, progress=not args.quiet, kernel=args.kernel,
+            solver=args.solver,
         )
     except Interrupted as e:
         print(f"isotrack: {e}", file=sys.stderr)
@@ -190,6 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="particle spacing d in metres (overrides the scene's resolution)")
     p.add_argument("--kernel", choices=["wendland", "muller"], default=None,
                    help="override the scene's [physics] kernel (default: the scene's, wendland)")
+    p.add_argument("--solver", choices=["wcsph", "pbf"], default=None,
+                   help="override the scene's [physics] solver (default: the scene's, wcsph; "
+                        "pbf takes a few substeps per frame, for real time)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed (jitter)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")

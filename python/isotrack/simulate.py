@@ -49,15 +49,16 @@ def simulate_to_h5(
     resume: bool = False,
     progress: bool = True,
     kernel: str | None = None,
+    solver: str | None = None,
 ) -> Path:
     """Simulate `scene` for `frames` frames (frame 0 is the initial state) into `out`;
-    `kernel` overrides the scene's `[physics] kernel`.
+    `kernel` overrides the scene's `[physics] kernel`, `solver` its `[physics] solver`.
 
     Returns the output path. Raises `Interrupted` after a clean stop on SIGINT/SIGTERM.
     """
     out = Path(out)
     _check_writable(out, force, resume)
-    sim = Simulation.from_scene(scene, spacing=spacing, seed=seed, kernel=kernel)
+    sim = Simulation.from_scene(scene, spacing=spacing, seed=seed, kernel=kernel, solver=solver)
     F = int(frames if frames is not None else sim.scene_frames)
     if F < 1:
         raise ValueError(f"frames must be at least 1, got {F}")
@@ -138,6 +139,10 @@ def _create_layout(f: h5py.File, sim: Simulation, F: int, seed: int) -> None:
     a["dt"] = 0.0  # mean time step, filled in as frames complete
     a["domain"] = np.asarray(p["domain"], dtype=np.float64)
     a["kernel"] = p["kernel"]
+    # The time integrator and its fixed settings (PBF: CFL, substeps, iteration bounds and
+    # tolerance; WCSPH: its CFL), so a run says how it was made.
+    a["solver"] = p["solver"]
+    a["solver_settings"] = json.dumps(p["solver_settings"], sort_keys=True)
     a["obstacles"] = json.dumps([o.tolist() for o in sim.obstacles])
     a["frames"] = F
     a["frames_completed"] = 0

@@ -289,6 +289,26 @@ impl Simulation {
         d.set_item("open", p.open)?;
         d.set_item("drag_speed_cap", p.drag_speed_cap)?;
         d.set_item("kernel", p.kernel.name())?;
+        d.set_item("solver", p.solver.name())?;
+        // The solver's fixed settings (run files record them) and its iteration count.
+        let st = PyDict::new(py);
+        match p.solver {
+            isotrack_core::Solver::Wcsph => {
+                st.set_item("cfl", isotrack_core::sph::CFL)?;
+            }
+            isotrack_core::Solver::Pbf => {
+                let s = isotrack_core::pbf::SETTINGS;
+                st.set_item("cfl", s.cfl)?;
+                st.set_item("min_substeps", s.min_substeps)?;
+                st.set_item("min_iterations", s.min_iterations)?;
+                st.set_item("max_iterations", s.max_iterations)?;
+                st.set_item("tolerance", s.tolerance)?;
+                st.set_item("relaxation", s.relaxation)?;
+                st.set_item("xsph", s.xsph)?;
+            }
+        }
+        d.set_item("solver_settings", st)?;
+        d.set_item("solver_iterations", self.sim.pbf_total_iterations())?;
         d.set_item("last_dt", self.sim.last_dt)?;
         Ok(d)
     }

@@ -13,26 +13,39 @@ TRAIN_SCENES = ("train",)
 #: The kernels of `[physics] kernel` (crates/isotrack-core/src/scene.rs): "wendland", the
 #: default, settles at rest; "muller" is the paper's, kept bit-identical for the study.
 KERNELS = ("wendland", "muller")
+#: The solvers of `[physics] solver`: "wcsph", the default (weakly compressible SPH), and
+#: "pbf" (position-based fluids, a few substeps per displayed frame; needs "wendland").
+SOLVERS = ("wcsph", "pbf")
 
 
 def with_kernel(text: str, kernel: str | None) -> str:
     """The scene text with `[physics] kernel` set to `kernel` (None: unchanged)."""
-    if kernel is None:
+    return _with_physics(text, "kernel", kernel, KERNELS)
+
+
+def with_solver(text: str, solver: str | None) -> str:
+    """The scene text with `[physics] solver` set to `solver` (None: unchanged)."""
+    return _with_physics(text, "solver", solver, SOLVERS)
+
+
+def _with_physics(text: str, key: str, value: str | None, allowed: tuple[str, ...]) -> str:
+    """The scene text with the string `[physics] key` set to `value` (None: unchanged)."""
+    if value is None:
         return text
-    if kernel not in KERNELS:
-        raise ValueError(f"unknown kernel {kernel!r}; choose from {', '.join(KERNELS)}")
+    if value not in allowed:
+        raise ValueError(f"unknown {key} {value!r}; choose from {', '.join(allowed)}")
     lines = text.splitlines()
     for i, line in enumerate(lines):
         if line.split("#")[0].strip() == "[physics]":
             j = i + 1
             while j < len(lines) and not lines[j].lstrip().startswith("["):
-                if lines[j].split("=")[0].strip() == "kernel":
+                if lines[j].split("=")[0].strip() == key:
                     del lines[j]
                     continue
                 j += 1
-            lines.insert(i + 1, f'kernel = "{kernel}"')
+            lines.insert(i + 1, f'{key} = "{value}"')
             return "\n".join(lines) + "\n"
-    return text.rstrip("\n") + f'\n\n[physics]\nkernel = "{kernel}"\n'
+    return text.rstrip("\n") + f'\n\n[physics]\n{key} = "{value}"\n'
 
 
 def builtin_names() -> list[str]:

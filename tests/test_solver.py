@@ -1,0 +1,64 @@
+"""`[physics] solver`: WCSPH by default, position-based fluids on request (real time)."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import isotrack
+import numpy as np
+import pytest
+from isotrack.cli import main
+from isotrack.scenes import scene_text, with_solver
+from isotrack.simulate import simulate_to_h5
+
+
+def test_default_is_wcsph_and_pbf_is_selectable_and_takes_few_steps_per_frame():
+    w = isotrack.Simulation.from_scene("dam_break")
+    p = isotrack.Simulation.from_scene("dam_break", solver="pbf")
+    assert w.params["solver"] == "wcsph" and p.params["solver"] == "pbf"
+    w.step_frame(3)
+    p.step_frame(3)
+    # The step of WCSPH is set by the sound speed, PBF's by the fluid's speed.
+    assert p.steps < w.steps / 10
+    assert p.params["solver_iterations"] >= 2 * p.steps
+    assert w.params["solver_iterations"] == 0
+    assert np.isfinite(p.pressure).all() and (p.pressure >= 0).all()
+    assert not np.array_equal(w.positions, p.positions)
+
+
+def test_with_solver_sets_the_key_once_and_bad_values_are_errors():
+    plain = scene_text("dam_break")
+    out = with_solver(plain, "pbf")
+    assert out.count("[physics]") == 1 and out.rstrip().endswith('solver = "pbf"')
+    assert with_solver(with_solver(out, "wcsph"), "pbf").count("solver") == 1
+    assert with_solver(plain, None) == plain
+    with pytest.raises(ValueError, match="unknown solver 'dfsph'"):
+        with_solver(plain, "dfsph")
+    # The core names the allowed values for a scene file that asks for another solver.
+    bad = plain.replace("[domain]", '[physics]\nsolver = "sph"\n[domain]')
+    with pytest.raises(ValueError, match='"wcsph", "pbf"'):
+        isotrack.Simulation(bad, None, 0)
+    with pytest.raises(ValueError, match="wendland"):
+        isotrack.Simulation.from_scene("dam_break", solver="pbf", kernel="muller")
+
+
+def test_run_files_record_the_solver_and_its_settings(tmp_path):
+    path = simulate_to_h5("falling_water", tmp_path / "p.h5", frames=3, progress=False, solver="pbf")
+    with h5py.File(path) as f:
+        assert f.attrs["solver"] == "pbf"
+        st = json.loads(f.attrs["solver_settings"])
+        assert st["max_iterations"] >= st["min_iterations"] >= 1 and 0 < st["tolerance"] < 0.1
+        # Same layout as a WCSPH run.
+        assert f["pressure"].shape == f["density"].shape == (3, f["positions"].shape[1])
+        pos = f["positions"][2]
+    ref = isotrack.Simulation.from_scene("falling_water", solver="pbf")
+    ref.step_frame(2)
+    np.testing.assert_array_equal(pos, ref.positions)
+    assert main(["simulate", "falling_water", "--frames", "2", "--out", str(tmp_path / "c.h5"),
+                 "--solver", "pbf", "--quiet"]) == 0
+    with h5py.File(tmp_path / "c.h5") as f:
+        assert f.attrs["solver"] == "pbf" and "cfl" in json.loads(f.attrs["solver_settings"])
+    w = simulate_to_h5("falling_water", tmp_path / "w.h5", frames=2, progress=False)
+    with h5py.File(w) as f:
+        assert f.attrs["solver"] == "wcsph"
