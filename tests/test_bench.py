@@ -28,7 +28,7 @@ def test_bench_quick_writes_every_section(tmp_path):
     out = tmp_path / "bench.json"
     res = bench.run_bench(sizes=[300, 1500], quick=True, out=out, log=lambda s: None)
     data = json.loads(out.read_text())
-    for key in ("machine", "sph", "zb_particles", "zb_grid", "contour", "inference", "reconstruction",
+    for key in ("machine", "sph", "solver", "zb_particles", "zb_grid", "contour", "inference", "reconstruction",
                 "frame", "narrowband", "model_load", "targets"):
         assert data[key], key
     assert data["machine"]["cores_usable"] >= 1
@@ -44,6 +44,25 @@ def test_bench_quick_writes_every_section(tmp_path):
     assert set(gates) >= {"learned_phi", "neighbors", "density"}
     assert gates["neighbors"]["hausdorff_d"] <= 0.05
     assert "| Target |" in bench.markdown(res)
+
+
+def test_solver_section_has_both_solvers_with_finite_positive_figures():
+    rows = bench.bench_solver([300, 1500], repeats=1, sample_s=0.02)
+    assert [(r["solver"], r["n"] > 0) for r in rows] == [
+        ("wcsph", True), ("pbf", True), ("wcsph", True), ("pbf", True)]
+    for r in rows:
+        for key in ("particle_steps_per_s", "step_s", "steps_per_frame", "sim_s_per_wall_s",
+                    "frames_per_s", "mean_dt_s"):
+            assert np.isfinite(r[key]) and r[key] > 0, (r["solver"], key, r[key])
+    # PBF's step comes from the fluid's speed, WCSPH's from the sound speed.
+    for w, p in zip(rows[::2], rows[1::2]):
+        assert p["steps_per_frame"] < w["steps_per_frame"]
+        assert p["iterations_per_step"] >= 2 and "iterations_per_step" not in w
+    res = {"solver": rows}
+    assert [t["target"].split(" at ")[0] for t in bench.targets_solver(res)] == [
+        "PBF simulation alone >= 60 displayed frames/s",
+        "PBF simulation alone >= 30 displayed frames/s"]
+    assert "| Solver (dam break) |" in "\n".join(bench.markdown_solver(res))
 
 
 def test_cli_registers_bench(capsys):

@@ -133,18 +133,19 @@ class Simulation(_core.Simulation):
         return cls(text, spacing, int(seed))
 
     @classmethod
-    def from_state(cls, scene: str | Path, positions, velocities, spacing: float | None = None
-                   ) -> Simulation:
+    def from_state(cls, scene: str | Path, positions, velocities, spacing: float | None = None,
+                   solver: str | None = None) -> Simulation:
         """A simulation of a scene's domain, obstacles and physics whose fluid is the given
         particles ((N, 2) positions in m and velocities in m/s) instead of the scene's
-        shapes; `spacing` (m) is their resolution d (default: the scene's). Time starts at 0."""
+        shapes; `spacing` (m) is their resolution d (default: the scene's), `solver`
+        overrides its `[physics] solver`. Time starts at 0."""
         if spacing is not None:
             spacing = length(spacing, "spacing")
         x = positions_array(positions)
         v = float_array(velocities, "velocities", 2, 2)
         if v.shape != x.shape:
             raise ValueError(f"velocities have shape {v.shape} for positions of shape {x.shape}")
-        return cls(scene_text(scene), spacing, 0, x, v)
+        return cls(with_solver(scene_text(scene), solver), spacing, 0, x, v)
 
     def features(self, names=FEATURES) -> np.ndarray:
         """(N, len(names)) float32 model inputs of the current frame, columns in `names` order."""

@@ -10,7 +10,9 @@ and an idle pool of one engine spinning beside another would distort both); ``re
 marching squares); ``frame`` (one displayed frame: the simulation steps of one frame plus
 the ground-truth vs the learned isolines); ``narrowband`` (full grid vs narrow band gated by
 learned φ̂, neighbor count, density: band size, time, isoline Hausdorff distance);
-``model_load`` (file → first prediction: proposed native vs LSTM in torch vs ONNX Runtime).
+``model_load`` (file → first prediction: proposed native vs LSTM in torch vs ONNX Runtime);
+``solver`` (WCSPH and PBF side by side, up to SOLVER_MAX particles: particle-steps/s, steps
+per displayed frame, simulated seconds per wall-clock second).
 
 Times are medians over ``--repeats`` samples; a sample repeats a call until it lasts a few
 milliseconds. Without ``--model`` a proposed model is fitted for a few seconds on the
@@ -217,6 +219,54 @@ def bench_sph(sizes, repeats: int) -> list[dict]:
         t = timeit(lambda: sim.step(k), repeats, min_sample=0.02) / k
         rows.append({"n": len(sim), "step_s": t, "steps_per_call": k,
                      "particle_steps_per_s": len(sim) / t, "refined": sim.bench_refined})
+    return rows
+
+
+#: The solver section runs up to this many particles (WCSPH takes ~700 steps per displayed
+#: frame at 100k, so a frame at 1M would take minutes).
+SOLVER_MAX = 100_000
+#: Wall time each solver runs per size and repeat, s (at least one call).
+SOLVER_SAMPLE_S = 1.0
+
+
+def bench_solver(sizes, repeats: int, sample_s: float = SOLVER_SAMPLE_S) -> list[dict]:
+    """WCSPH against PBF on the same developed dam break: both start from the state of
+    `_developed_state`, take a few steps to leave it (PBF starts from WCSPH's slightly
+    compressed state), then step for about ``sample_s`` per repeat. A PBF step is a substep
+    (one neighbor search and its constraint iterations)."""
+    rows = []
+    for n in [n for n in sizes if n <= SOLVER_MAX]:
+        for solver in ("wcsph", "pbf"):
+            from . import Simulation
+
+            x, v, d, k = _developed_state(n)
+            sim = Simulation.from_state("dam_break", x, v, spacing=d, solver=solver)
+            sim.step(3)
+            per_call = max(1, 20_000 // len(sim))
+            walls, sims, steps, iters = [], [], [], []
+            for _ in range(repeats):
+                s0, t0, i0 = sim.steps, sim.time, sim.params["solver_iterations"]
+                w0 = time.perf_counter()
+                while True:
+                    sim.step(per_call)
+                    w = time.perf_counter() - w0
+                    if w >= sample_s:
+                        break
+                walls.append(w)
+                steps.append(sim.steps - s0)
+                sims.append(sim.time - t0)
+                iters.append(sim.params["solver_iterations"] - i0)
+            rate = [s / w for s, w in zip(steps, walls)]
+            j = int(np.argsort(rate)[len(rate) // 2])  # the median sample
+            dt = sims[j] / steps[j]
+            row = {"solver": solver, "n": len(sim), "refined": k,
+                   "particle_steps_per_s": len(sim) * rate[j], "step_s": 1.0 / rate[j],
+                   "mean_dt_s": dt, "steps_per_frame": sim.params["frame_dt"] / dt,
+                   "sim_s_per_wall_s": sims[j] / walls[j],
+                   "frames_per_s": sims[j] / walls[j] / sim.params["frame_dt"]}
+            if solver == "pbf":
+                row["iterations_per_step"] = iters[j] / steps[j]
+            rows.append(row)
     return rows
 
 
@@ -579,6 +629,7 @@ def run_bench(sizes=DEFAULT_SIZES, repeats: int = 5, quick: bool = False, model=
             onnx_path = ex.submit(export_onnx, model, tmp / "proposed.onnx").result()
         sections = (
             ("sph", lambda: bench_sph(sizes, repeats)),
+            ("solver", lambda: bench_solver(sizes, repeats, 0.1 if quick else SOLVER_SAMPLE_S)),
             ("zb", lambda: bench_zb(sizes, repeats, ref_max)),
             ("contour", lambda: bench_contour(sizes, repeats, tmp)),
             ("inference", lambda: bench_inference(model, onnx_path, sizes, repeats)),
@@ -632,6 +683,7 @@ def targets(res: dict) -> list[dict]:
     if s:
         add(f"SPH >= 5M particle-steps/s at {s['n']}", s["particle_steps_per_s"], ">= 5e6",
             s["particle_steps_per_s"] >= 5e6)
+    out += targets_solver(res)
     nb = _at(res["narrowband"], 1_000_000)
     if nb:
         v = max(g["speedup_with_gate"] for g in nb["gates"].values() if g["hausdorff_d"] <= 0.05)
@@ -645,6 +697,31 @@ def targets(res: dict) -> list[dict]:
             f"{fr['n']} particles", fr["learned_frame_s"] * 1e3, "< 2 ms",
             fr["learned_frame_s"] < 2e-3)
     return out
+
+
+def targets_solver(res: dict) -> list[dict]:
+    """Issue 16's real-time targets on the solver section: displayed frames per second of the
+    PBF simulation alone (the viewer's surface stages come on top) at 1.5k and 10k."""
+    out = []
+    for n, fps in ((1500, 60), (10_000, 30)):
+        r = _at([r for r in res.get("solver", []) if r["solver"] == "pbf"], n)
+        if r:
+            v = r["frames_per_s"]
+            out.append({"target": f"PBF simulation alone >= {fps} displayed frames/s at "
+                        f"{r['n']} particles", "value": v, "goal": f">= {fps}", "hit": v >= fps})
+    return out
+
+
+def markdown_solver(res: dict) -> list[str]:
+    """The solver section as Markdown table lines."""
+    L = ["| Solver (dam break) | solver | N | refined | step | steps per frame | "
+         "iterations per step | particle-steps/s | simulated s per wall s |",
+         "|---|---|---|---|---|---|---|---|---|"]
+    L += [f"| | {r['solver']} | {r['n']} | {r['refined']}×{r['refined']} | "
+          f"{_fmt(r['step_s'], 'ms')} | {r['steps_per_frame']:.3g} | "
+          f"{_fmt(r.get('iterations_per_step'))} | {r['particle_steps_per_s']:.3g} | "
+          f"{r['sim_s_per_wall_s']:.3g} |" for r in res.get("solver", [])]
+    return L
 
 
 def _fmt(x, unit=""):
@@ -670,6 +747,7 @@ def markdown(res: dict) -> str:
     L += ["| SPH (dam break) | N | refined | step | particle-steps/s |", "|---|---|---|---|---|"]
     L += [f"| | {r['n']} | {r.get('refined', 1)}×{r.get('refined', 1)} | "
           f"{_fmt(r['step_s'], 'ms')} | {r['particle_steps_per_s']:.3g} |" for r in res["sph"]]
+    L += [""] + markdown_solver(res)
     L += ["", "| ZB φ at particles | N | isotrack | numpy/scipy | speedup |", "|---|---|---|---|---|"]
     L += [f"| | {r['n']} | {_fmt(r['isotrack_s'], 'ms')} | "
           f"{_fmt(r.get('reference_s'), 'ms')} | {_fmt(r.get('speedup'))} |"
