@@ -55,7 +55,7 @@ def test_solver_section_has_both_solvers_with_finite_positive_figures():
                     "frames_per_s", "mean_dt_s"):
             assert np.isfinite(r[key]) and r[key] > 0, (r["solver"], key, r[key])
     # PBF's step comes from the fluid's speed, WCSPH's from the sound speed.
-    for w, p in zip(rows[::2], rows[1::2]):
+    for w, p in zip(rows[::2], rows[1::2], strict=True):
         assert p["steps_per_frame"] < w["steps_per_frame"]
         assert p["iterations_per_step"] >= 2 and "iterations_per_step" not in w
     res = {"solver": rows}

@@ -256,7 +256,7 @@ def bench_solver(sizes, repeats: int, sample_s: float = SOLVER_SAMPLE_S) -> list
                 steps.append(sim.steps - s0)
                 sims.append(sim.time - t0)
                 iters.append(sim.params["solver_iterations"] - i0)
-            rate = [s / w for s, w in zip(steps, walls)]
+            rate = [s / w for s, w in zip(steps, walls, strict=True)]
             j = int(np.argsort(rate)[len(rate) // 2])  # the median sample
             dt = sims[j] / steps[j]
             row = {"solver": solver, "n": len(sim), "refined": k,
