@@ -46,8 +46,9 @@ fuzz: ## long fuzz runs: proptest 100k cases per target, then libFuzzer 60 s per
 	  cargo +nightly fuzz run --fuzz-dir fuzz -O model_load fuzz/corpus/model_load -- -max_total_time=60; \
 	else echo "cargo-fuzz or a nightly toolchain is missing: libFuzzer runs skipped"; fi
 
-soak: setup ## every scene at 10x particles for 20 000 steps with a mouse drag (slow)
+soak: setup ## every scene at 10x particles for 20 000 steps with a mouse drag; PBF scenes 20 000 substeps (slow)
 	$(PY) scripts/soak.py
+	PBF_SCENE_STEPS=20000 $(CARGO) test --release -q -p isotrack-core --test pbf_scenes -- --nocapture
 
 lint: setup ## rustfmt, clippy on every crate (the bindings too), ruff — one line width (120)
 	$(CARGO) fmt --all --check

@@ -36,11 +36,11 @@ def lstm_tensors(n_in, hid, rng):
 
 
 def meta(**over):
-    m = {"format": "isotrack-model", "version": "1", "arch": "proposed", "layers": "[5, 4, 3, 1]",
+    m = {"format": "isotrack-model", "version": "2", "arch": "proposed", "layers": "[5, 4, 3, 1]",
          "activation": "leaky_relu", "negative_slope": "0.01",
          "features": '["x", "y", "p", "rho", "N"]', "feature_mean": "[1.0, 0.5, 100.0, 1000.0, 20.0]",
          "feature_std": "[0.5, 0.3, 50.0, 30.0, 5.0]", "target_mean": "-0.005", "target_std": "0.004",
-         "offset_c": "0.0", "training": "{}"}
+         "offset_c": "0.0", "training": "{}", "target": "phi_zb", "feature_set": "paper", "units": "m"}
     m.update(over)
     return {k: v for k, v in m.items() if v is not None}
 
@@ -61,6 +61,15 @@ def main() -> None:
         meta(arch="linear", layers="[2, 1]", activation="none", features='["p", "rho"]',
              feature_mean="[100.0, 1000.0]", feature_std="[50.0, 30.0]"), None)
     add("good_no_training", good, meta(training=None), None)
+    add("good_version1_paper", good, meta(version="1", target=None, feature_set=None, units=None), None)
+    inv = '["n", "wsum", "offset", "lam2", "grad"]'
+    add("good_surface", good, meta(target="surface_distance", feature_set="invariant", units="d", features=inv), None)
+    add("bad_version2_no_target", good, meta(target=None), "lacks")
+    add("bad_unknown_target", good, meta(target="phi"), "unknown target")
+    add("bad_target_units", good, meta(target="surface_distance", units="m", feature_set="invariant", features=inv),
+        "is in units")
+    add("bad_unknown_feature_set", good, meta(feature_set="mixed"), "unknown feature_set")
+    add("bad_invariant_names_in_paper_set", good, meta(features=inv), "unknown feature name")
     add("good_lstm", lstm_tensors(6, 4, rng),
         meta(arch="lstm", layers="[6, 4, 1]", activation="none", hidden_size="4", window="3"), None)
     # The readers used to disagree on these two: Rust filled defaults and knew "relu".

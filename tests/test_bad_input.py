@@ -115,7 +115,7 @@ def d(tmp_path_factory) -> Path:
     (d / "mtrunc8.safetensors").write_bytes(raw[:6])
     (d / "mempty.safetensors").write_bytes(b"")
     (d / "mgarbage.safetensors").write_bytes(np.random.default_rng(1).bytes(4000))
-    _replace_same_length(good, d / "future.safetensors", b'"version":"1"', b'"version":"7"')
+    _replace_same_length(good, d / "future.safetensors", b'"version":"2"', b'"version":"7"')
     _replace_same_length(good, d / "wrongfeat.safetensors", b'\\"rho\\"', b'\\"rh0\\"')
     _replace_same_length(good, d / "dupfeat.safetensors", b'\\"N\\"]', b'\\"x\\"]')
     _replace_same_length(good, d / "wrongformat.safetensors", b"isotrack-model", b"isotrack-mode1")
@@ -332,7 +332,7 @@ API_CASES = {
                       (ValueError, r"file is truncated or corrupt \(header claims \d+ bytes")),
     "model-future-version": (lambda d: _model(d, "future"),
                              (ValueError, r"model file version 7 is newer than this isotrack "
-                                          r"supports \(1\)")),
+                                          r"supports \(2\)")),
     "model-wrong-feature": (lambda d: _model(d, "wrongfeat"),
                             (ValueError, r"unknown feature name `rh0`")),
     "model-duplicate-feature": (lambda d: _model(d, "dupfeat"),

@@ -29,7 +29,7 @@ def test_python_reader_agrees_with_the_corpus(name):
 
 
 def test_native_and_numpy_inference_agree_on_the_accepted_mlps():
-    for name in ("good_proposed", "good_linear", "good_no_training"):
+    for name in ("good_proposed", "good_linear", "good_no_training", "good_surface"):
         path = CORPUS / f"{name}.safetensors"
         m = isotrack.load_model(path)
         X = np.random.default_rng(0).normal(size=(50, len(m.features))).astype(np.float32)

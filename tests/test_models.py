@@ -86,7 +86,8 @@ def test_round_trip(tmp_path: Path) -> None:
         m = build(arch, 5)
         path = save(m, tmp_path / f"{arch}.safetensors", arch)
         tensors, meta = load_model_file(path)
-        assert meta["format"] == "isotrack-model" and meta["version"] == 1
+        assert meta["format"] == "isotrack-model" and meta["version"] == 2
+        assert (meta["target"], meta["feature_set"], meta["units"]) == ("phi_zb", "paper", "m")
         assert meta["arch"] == arch and meta["layers"] == layer_sizes(arch, 5)
         assert meta["features"] == FEATS and meta["training"] == {"note": "test"}
         assert meta["offset_c"] == 0.0 and meta["target_std"] == 0.001
@@ -164,7 +165,7 @@ def test_bad_files(tmp_path: Path) -> None:
     with pytest.raises(
         ValueError,
         match=r"model file version 7 is newer than this isotrack "
-        r"supports \(1\)",
+        r"supports \(2\)",
     ):
         load_model_file(bad)
     bad.write_bytes(raw)

@@ -14,7 +14,7 @@ import numpy as np
 from . import _core
 from ._arrays import float_array, grid_args, length, positions_array
 from .params import Params
-from .scenes import builtin_names, scene_text, with_kernel
+from .scenes import builtin_names, scene_text, with_kernel, with_solver
 
 __version__ = _core.__version__
 FEATURES = ("x", "y", "p", "rho", "N")
@@ -22,6 +22,7 @@ MAX_GRID_NODES = _core.MAX_GRID_NODES
 
 __all__ = [
     "FEATURES",
+    "INVARIANT_FEATURES",
     "Model",
     "Params",
     "Simulation",
@@ -30,6 +31,7 @@ __all__ = [
     "constant_model",
     "isolines",
     "load_model",
+    "neighborhood_features",
     "track",
     "reconstruct_grid",
     "zhu_bridson_grid",
@@ -123,28 +125,31 @@ class Simulation(_core.Simulation):
 
     @classmethod
     def from_scene(cls, scene: str | Path, spacing: float | None = None, seed: int = 0,
-                   kernel: str | None = None) -> Simulation:
+                   kernel: str | None = None, solver: str | None = None) -> Simulation:
         """A simulation of a built-in scene name or a TOML path; `spacing` (m) overrides d,
-        `kernel` the scene's `[physics] kernel` ("wendland", the default, or "muller")."""
+        `kernel` the scene's `[physics] kernel` ("wendland", the default, or "muller") and
+        `solver` its `[physics] solver` ("wcsph", the default, or "pbf")."""
         if spacing is not None:
             spacing = length(spacing, "spacing")
         if int(seed) < 0:
             raise ValueError(f"seed must be non-negative, got {seed}")
-        return cls(with_kernel(scene_text(scene), kernel), spacing, int(seed))
+        text = with_solver(with_kernel(scene_text(scene), kernel), solver)
+        return cls(text, spacing, int(seed))
 
     @classmethod
-    def from_state(cls, scene: str | Path, positions, velocities, spacing: float | None = None
-                   ) -> Simulation:
+    def from_state(cls, scene: str | Path, positions, velocities, spacing: float | None = None,
+                   solver: str | None = None) -> Simulation:
         """A simulation of a scene's domain, obstacles and physics whose fluid is the given
         particles ((N, 2) positions in m and velocities in m/s) instead of the scene's
-        shapes; `spacing` (m) is their resolution d (default: the scene's). Time starts at 0."""
+        shapes; `spacing` (m) is their resolution d (default: the scene's), `solver`
+        overrides its `[physics] solver`. Time starts at 0."""
         if spacing is not None:
             spacing = length(spacing, "spacing")
         x = positions_array(positions)
         v = float_array(velocities, "velocities", 2, 2)
         if v.shape != x.shape:
             raise ValueError(f"velocities have shape {v.shape} for positions of shape {x.shape}")
-        return cls(scene_text(scene), spacing, 0, x, v)
+        return cls(with_solver(scene_text(scene), solver), spacing, 0, x, v)
 
     @property
     def params(self) -> Params:
@@ -176,6 +181,24 @@ def frame_features(positions, pressure, density, neighbors, names=FEATURES) -> n
     return np.stack([np.asarray(cols[n](), dtype=np.float32) for n in names], axis=1)
 
 
+INVARIANT_FEATURES = tuple(_core.INVARIANT_FEATURES)
+
+
+def neighborhood_features(positions, density, pressure, params: Params, names=INVARIANT_FEATURES) -> np.ndarray:
+    """The invariant neighbourhood features (design.md §12) of a frame, (N, len(names))
+    float32 in `names` order: neighbour counts, kernel sum, centroid offset, covariance
+    eigenvalues and anisotropy, colour gradient (lengths in d), ρ/ρ0 and p/(kρ0)."""
+    pos = positions_array(positions)
+    unknown = [n for n in names if n not in INVARIANT_FEATURES]
+    if unknown:
+        raise ValueError(f"unknown feature(s) {unknown}; known: {', '.join(INVARIANT_FEATURES)}")
+    rho = float_array(density, "density", 1).astype(np.float32)
+    prs = float_array(pressure, "pressure", 1).astype(np.float32)
+    allf = _core.invariant_features(pos, np.ascontiguousarray(rho), np.ascontiguousarray(prs),
+                                    float(params.d), float(params.h), float(params.rho0), float(params.k))
+    return np.ascontiguousarray(allf[:, [INVARIANT_FEATURES.index(n) for n in names]])
+
+
 class Model:
     """A per-particle level-set model run natively (no PyTorch). Use `load_model(path)`."""
 
@@ -192,6 +215,16 @@ class Model:
         return self._core.arch
 
     @property
+    def target(self) -> str:
+        """``phi_zb`` (the paper's φ_i, m) or ``surface_distance`` (s_i in units of d)."""
+        return self._core.target
+
+    @property
+    def feature_set(self) -> str:
+        """``paper`` (x, y, p, rho, N) or ``invariant`` (the neighbourhood features)."""
+        return self._core.feature_set
+
+    @property
     def offset_c(self) -> float:
         """Calibration offset c (metres) added to φ̂ before the reconstruction."""
         return self._core.offset_c
@@ -206,7 +239,10 @@ class Model:
 
     def predict(self, features) -> np.ndarray:
         """φ̂ in metres (without the offset) for (N, k) features or a `Simulation` frame."""
-        if isinstance(features, _core.Simulation):
+        if isinstance(features, _core.Simulation) and self.feature_set == "invariant":
+            X = neighborhood_features(features.positions, features.density, features.pressure,
+                                      features.params, self.features)
+        elif isinstance(features, _core.Simulation):
             X = frame_features(
                 features.positions, features.pressure, features.density, features.neighbors,
                 self.features,

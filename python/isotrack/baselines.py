@@ -42,9 +42,10 @@ class ConstantModel(Model):
 
 
 def constant_model(value: float, offset_c: float = 0.0, like: Model | None = None) -> ConstantModel:
-    """A model that predicts one constant `value` for every particle (φ̂ in metres, the
-    output units of `like`), with `like`'s feature list (default: all five features) and
-    calibration offset `offset_c` (metres)."""
+    """A model that predicts one constant `value` for every particle, in the output units of
+    `like` (metres for the paper's φ_i, units of d for the surface distance), with `like`'s
+    feature list and target (default: the paper's five features and φ_i) and calibration
+    offset `offset_c` (metres)."""
     v, c = float(value), float(offset_c)
     if not np.isfinite(v):
         raise ValueError(f"value must be finite, got {value!r}")
@@ -59,7 +60,10 @@ def constant_model(value: float, offset_c: float = 0.0, like: Model | None = Non
         {"layers.0.weight": np.zeros((1, k), np.float32), "layers.0.bias": np.zeros(1, np.float32)},
         layers=[k, 1], activation="none", negative_slope=0.0, features=features,
         feature_mean=np.zeros(k), feature_std=np.ones(k), target_mean=v, target_std=1.0,
-        offset_c=c, training={"baseline": CONSTANT, "value_m": v},
+        offset_c=c, training={"baseline": CONSTANT, "value": v},
+        target=like.target if like is not None else "phi_zb",
+        feature_set=like.feature_set if like is not None else "paper",
+        units="d" if like is not None and like.target == "surface_distance" else "m",
         where="constant_model",
     )
     return ConstantModel(data, v)

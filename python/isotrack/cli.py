@@ -17,6 +17,7 @@ from .cliargs import (  # noqa: E402
     positive_int,
     str_list,
 )
+from .dataset import DEFAULT_PRESET, PRESETS  # noqa: E402
 from .tracker import DX_FACTOR
 
 
@@ -39,6 +40,7 @@ def cmd_simulate(args) -> int:
         out = simulate_to_h5(
             args.scene, args.out, frames=args.frames, spacing=args.spacing, seed=args.seed,
             force=args.force, resume=args.resume, progress=not args.quiet, kernel=args.kernel,
+            solver=args.solver,
         )
     except Interrupted as e:
         print(f"isotrack: {e}", file=sys.stderr)
@@ -73,7 +75,7 @@ def cmd_dataset(args) -> int:
     sims = [ensure_run(s, runs_dir, args.frames or _scene_frames(s), not args.quiet, args.seed)
             for s in args.scenes]
     info = build_dataset(sims, args.out, split=args.split, val_fraction=args.val_fraction,
-                         seed=args.seed, block_frames=args.block_frames)
+                         seed=args.seed, block_frames=args.block_frames, preset=args.preset)
     print(f"wrote {args.out}: {info['samples']} samples ({info['n_train']} train, "
           f"{info['n_val']} validation)")
     return 0
@@ -190,6 +192,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="particle spacing d in metres (overrides the scene's resolution)")
     p.add_argument("--kernel", choices=["wendland", "muller"], default=None,
                    help="override the scene's [physics] kernel (default: the scene's, wendland)")
+    p.add_argument("--solver", choices=["wcsph", "pbf"], default=None,
+                   help="override the scene's [physics] solver (default: the scene's, wcsph; "
+                        "pbf takes a few substeps per frame, for real time)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed (jitter)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")
@@ -221,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="validation split: contiguous frame blocks (default) or per sample")
     p.add_argument("--val-fraction", type=float, default=0.3)
     p.add_argument("--block-frames", type=positive_int, default=50)
+    p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
+                   help="features and target: 'paper' (x, y, p, rho, N -> phi_i, m) or 'surface' "
+                        "(invariant neighbourhood features -> signed distance to the surface, d)")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--runs-dir", type=Path, default=None,
                    help="where the simulation files go (default: OUT's folder/runs)")

@@ -42,13 +42,26 @@ import numpy as np
 from .atomic import atomic_path
 
 FEATURE_NAMES: tuple[str, ...] = ("x", "y", "p", "rho", "N")
+#: The presets: which features and which target a dataset holds (design.md §12).
+#: ``paper``: the paper's five features and φ_i in metres; ``surface``: the invariant
+#: neighbourhood features (``isotrack_core::features``) and the signed distance to the
+#: Zhu–Bridson isoline in units of d, ``s_i / d``. The default stays ``paper`` until
+#: `evaluate` and `reproduce` score surface models (issue 17, in progress).
+PRESETS: dict[str, dict[str, Any]] = {
+    "surface": {"feature_set": "invariant", "target": "surface_distance", "units": "d"},
+    "paper": {"feature_set": "paper", "target": "phi_zb", "units": "m"},
+}
+DEFAULT_PRESET = "paper"
 REQUIRED_DATASETS = ("positions", "density", "pressure", "neighbors", "phi")
 REQUIRED_ATTRS = ("scene", "frames_completed")
 OUTPUT_DATASETS = ("features", "target", "scene_index", "frame", "particle", "split")
 
 __all__ = [
+    "DEFAULT_PRESET",
     "FEATURE_NAMES",
+    "PRESETS",
     "build_dataset",
+    "feature_names_of",
     "dataset_info",
     "feature_columns",
     "load_split",
@@ -64,21 +77,33 @@ def _attr_str(value: Any) -> str:
     return str(value)
 
 
-def feature_columns(features: Sequence[str] | None) -> list[int]:
-    """Column indices of ``features`` in ``/features``; ``None`` means all five."""
+def feature_names_of(feature_set: str) -> tuple[str, ...]:
+    """The feature names of a feature set (``paper`` or ``invariant``), in column order."""
+    if feature_set == "paper":
+        return FEATURE_NAMES
+    if feature_set == "invariant":
+        from . import _core
+
+        return tuple(_core.INVARIANT_FEATURES)
+    raise ValueError(f"unknown feature set {feature_set!r}; expected 'paper' or 'invariant'")
+
+
+def feature_columns(features: Sequence[str] | None, names: Sequence[str] = FEATURE_NAMES) -> list[int]:
+    """Column indices of ``features`` among a dataset's ``names``; ``None`` means all."""
+    names = tuple(names)
     if features is None:
-        return list(range(len(FEATURE_NAMES)))
+        return list(range(len(names)))
     if isinstance(features, str):
         features = [features]
     features = list(features)
-    unknown = [f for f in features if f not in FEATURE_NAMES]
+    unknown = [f for f in features if f not in names]
     if unknown:
-        raise ValueError(f"unknown feature name(s) {unknown}; allowed: {list(FEATURE_NAMES)}")
+        raise ValueError(f"unknown feature name(s) {unknown}; allowed: {list(names)}")
     if not features:
         raise ValueError("at least one feature is needed")
     if len(set(features)) != len(features):
         raise ValueError(f"duplicate feature names in {features}")
-    return [FEATURE_NAMES.index(f) for f in features]
+    return [names.index(f) for f in features]
 
 
 def _read_sim(path: Path) -> dict[str, Any]:
@@ -114,10 +139,33 @@ def _read_sim(path: Path) -> dict[str, Any]:
             raise ValueError(f"{path}: frames_completed={fc} exceeds the {F} stored frames")
         if N == 0:
             raise ValueError(f"simulation file {path} has zero particles")
-        d = float(np.asarray(fh.attrs["d"]).item()) if "d" in fh.attrs else None
-        kernel = _attr_str(fh.attrs["kernel"]) if "kernel" in fh.attrs else "muller"
-        return {"scene": _attr_str(fh.attrs["scene"]), "frames": fc, "n": N, "d": d,
-                "kernel": kernel}
+        a = fh.attrs
+        d = float(np.asarray(a["d"]).item()) if "d" in a else None
+        kernel = _attr_str(a["kernel"]) if "kernel" in a else "muller"
+        solver = _attr_str(a["solver"]) if "solver" in a else "wcsph"
+        phys = {key: float(np.asarray(a[key]).item()) for key in ("h", "rho0", "k", "radius", "r_zb") if key in a}
+        return {"scene": _attr_str(a["scene"]), "frames": fc, "n": N, "d": d,
+                "kernel": kernel, "solver": solver, **phys}
+
+
+def _surface_rows(src: h5py.File, info: dict[str, Any], path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, the invariant features ``(F, N, 10)`` and the target ``s_i / d`` ``(F, N)``."""
+    from . import _core
+
+    need = [key for key in ("d", "h", "rho0", "k", "radius", "r_zb") if info.get(key) is None]
+    if need:
+        raise ValueError(f"simulation file {path} lacks attribute(s) {need} (the surface preset needs them)")
+    F, N, d = info["frames"], info["n"], info["d"]
+    feats = np.empty((F, N, len(_core.INVARIANT_FEATURES)), np.float32)
+    target = np.empty((F, N), np.float32)
+    for k in range(F):
+        pos = np.asarray(src["positions"][k], dtype=np.float64)
+        rho = np.ascontiguousarray(src["density"][k], dtype=np.float32)
+        prs = np.ascontiguousarray(src["pressure"][k], dtype=np.float32)
+        feats[k] = _core.invariant_features(pos, rho, prs, d, info["h"], info["rho0"], info["k"])
+        s = _core.surface_distance(pos, info["radius"], info["r_zb"], 0.25 * d, _core.SURFACE_CLIP * d)
+        target[k] = s / d
+    return feats, target
 
 
 def _split_blocks(
@@ -147,13 +195,21 @@ def build_dataset(
     val_fraction: float = 0.3,
     seed: int = 0,
     block_frames: int = 50,
+    preset: str = DEFAULT_PRESET,
 ) -> dict[str, Any]:
     """Build the per-particle dataset from simulation files and write it atomically.
+
+    ``preset`` picks the features and target (:data:`PRESETS`): ``paper`` (default) or
+    ``surface``.
 
     Returns a summary dict (``path``, ``samples``, ``n_train``, ``n_val``, ``scenes``,
     ``frames`` per file, ``split``). Raises ``ValueError`` for missing datasets or
     attributes, zero frames, non-finite values or bad arguments.
     """
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
+    spec = PRESETS[preset]
+    names = feature_names_of(spec["feature_set"])
     if split not in ("blocks", "random"):
         raise ValueError(f"split must be 'blocks' or 'random', got {split!r}")
     if not 0.0 <= val_fraction < 1.0:
@@ -175,7 +231,8 @@ def build_dataset(
     out = Path(out)
     with atomic_path(out) as tmp, h5py.File(tmp, "w") as dst:
         chunk = (min(S, 65536),)
-        d_feat = dst.create_dataset("features", (S, 5), np.float32, chunks=(chunk[0], 5))
+        K = len(names)
+        d_feat = dst.create_dataset("features", (S, K), np.float32, chunks=(chunk[0], K))
         d_tgt = dst.create_dataset("target", (S,), np.float32, chunks=chunk)
         d_scene = dst.create_dataset("scene_index", (S,), np.int16, chunks=chunk)
         d_frame = dst.create_dataset("frame", (S,), np.int32, chunks=chunk)
@@ -185,23 +242,27 @@ def build_dataset(
         for fi, (path, info) in enumerate(zip(paths, infos, strict=True)):
             F, N = info["frames"], info["n"]
             with h5py.File(path, "r") as src:
-                pos = np.asarray(src["positions"][:F], dtype=np.float32)
-                cols = [
-                    pos[..., 0],
-                    pos[..., 1],
-                    np.asarray(src["pressure"][:F], dtype=np.float32),
-                    np.asarray(src["density"][:F], dtype=np.float32),
-                    np.asarray(src["neighbors"][:F]).astype(np.float32),
-                ]
-                phi = np.asarray(src["phi"][:F], dtype=np.float32)
-            feats = np.stack([c.reshape(-1) for c in cols], axis=1)
-            for name, arr in zip(FEATURE_NAMES, cols, strict=True):
-                bad = int(np.count_nonzero(~np.isfinite(arr)))
+                if preset == "paper":
+                    pos = np.asarray(src["positions"][:F], dtype=np.float32)
+                    cols = [
+                        pos[..., 0],
+                        pos[..., 1],
+                        np.asarray(src["pressure"][:F], dtype=np.float32),
+                        np.asarray(src["density"][:F], dtype=np.float32),
+                        np.asarray(src["neighbors"][:F]).astype(np.float32),
+                    ]
+                    phi = np.asarray(src["phi"][:F], dtype=np.float32)
+                    feats = np.stack([c.reshape(-1) for c in cols], axis=1)
+                else:
+                    f3, phi = _surface_rows(src, info, path)
+                    feats = f3.reshape(-1, K)
+            for c, name in enumerate(names):
+                bad = int(np.count_nonzero(~np.isfinite(feats[:, c])))
                 if bad:
                     raise ValueError(f"{path}: feature {name!r} has {bad} non-finite values")
             bad = int(np.count_nonzero(~np.isfinite(phi)))
             if bad:
-                raise ValueError(f"{path}: /phi has {bad} non-finite values")
+                raise ValueError(f"{path}: the target has {bad} non-finite values")
             sl = slice(row, row + F * N)
             d_feat[sl] = feats
             d_tgt[sl] = phi.reshape(-1)
@@ -221,7 +282,12 @@ def build_dataset(
                 int(m.sum()) * info["n"] for m, info in zip(frame_masks, infos, strict=True)
             )
         attrs = dst.attrs
-        attrs["feature_names"] = json.dumps(list(FEATURE_NAMES))
+        attrs["feature_names"] = json.dumps(list(names))
+        attrs["preset"] = preset
+        attrs["feature_set"] = spec["feature_set"]
+        attrs["target_name"] = spec["target"]
+        attrs["target_units"] = spec["units"]
+        attrs["solvers"] = json.dumps([info["solver"] for info in infos])
         attrs["scenes"] = json.dumps([info["scene"] for info in infos])
         attrs["source_files"] = json.dumps([str(p) for p in paths])
         attrs["frames"] = json.dumps([info["frames"] for info in infos])
@@ -243,6 +309,7 @@ def build_dataset(
         "scenes": [info["scene"] for info in infos],
         "frames": [info["frames"] for info in infos],
         "split": split,
+        "preset": preset,
     }
 
 
@@ -262,9 +329,10 @@ def _open_dataset(path: str | os.PathLike[str]) -> h5py.File:
         fh.close()
         raise ValueError(f"dataset {path} lacks attribute 'feature_names'")
     names = json.loads(_attr_str(fh.attrs["feature_names"]))
-    if list(names) != list(FEATURE_NAMES):
+    want = feature_names_of(_attr_str(fh.attrs.get("feature_set", "paper")))
+    if list(names) != list(want):
         fh.close()
-        raise ValueError(f"dataset {path}: feature_names {names} != {list(FEATURE_NAMES)}")
+        raise ValueError(f"dataset {path}: feature_names {names} != {list(want)}")
     if fh["features"].shape[0] == 0:
         fh.close()
         raise ValueError(f"dataset {path} has zero samples")
@@ -293,8 +361,8 @@ def load_split(
 
     ``features`` picks and orders the columns (default all five, ``x, y, p, rho, N``).
     """
-    cols = feature_columns(features)
     with _open_dataset(path) as fh:
+        cols = feature_columns(features, json.loads(_attr_str(fh.attrs["feature_names"])))
         X = np.asarray(fh["features"][:], dtype=np.float32)[:, cols]
         y = np.asarray(fh["target"][:], dtype=np.float32)
         val = np.asarray(fh["split"][:]) == 1
@@ -313,15 +381,15 @@ def lstm_sequences(
     """
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
-    cols = feature_columns(features)
-    k = len(cols)
     with _open_dataset(path) as fh:
+        cols = feature_columns(features, json.loads(_attr_str(fh.attrs["feature_names"])))
         X = np.asarray(fh["features"][:], dtype=np.float32)[:, cols]
         y = np.asarray(fh["target"][:], dtype=np.float32)
         scene = np.asarray(fh["scene_index"][:])
         frame = np.asarray(fh["frame"][:])
         part = np.asarray(fh["particle"][:])
         split = np.asarray(fh["split"][:])
+    k = len(cols)
     xs_t, ys_t, xs_v, ys_v = [], [], [], []
     for s in np.unique(scene):
         rows = np.flatnonzero(scene == s)

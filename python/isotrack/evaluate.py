@@ -33,13 +33,30 @@ COLORS = {"linear": "#8c564b", "one_layer": "#1f77b4", "proposed": "#d62728", "d
 
 @dataclass
 class Predictor:
-    """Per-particle predictions for a run: `predict(f, n=None) -> (n, N)` φ̂ in metres for
-    its first `n` frames (all completed frames when `n` is None)."""
+    """Per-particle predictions for a run: `predict(f, n=None) -> (n, N)` values for its
+    first `n` frames (all completed frames when `n` is None): φ̂ in metres for the paper's
+    target (`phi_zb`, drawn with the centroid M), s_i / d for `surface_distance` (drawn with
+    the splat)."""
 
     name: str
     predict: Callable
     offset_c: float
-    value: float | None = None  # the constant of the `constant` baseline (metres)
+    value: float | None = None  # the constant of the `constant` baseline (its target's units)
+    target: str = "phi_zb"
+
+
+def method_of(target: str) -> str:
+    """The reconstruction that draws a target: the splat for the surface distance."""
+    return "splat" if target == "surface_distance" else "centroid"
+
+
+def surface_target(fr) -> np.ndarray:
+    """The learned surface's target s_i / d of a frame (design.md §12)."""
+    from . import _core
+
+    p = fr.params
+    pos = np.asarray(fr.positions, dtype=np.float64)
+    return _core.surface_distance(pos, p.radius, p.r_zb, 0.25 * p.d, _core.SURFACE_CLIP * p.d) / p.d
 
 
 def model_predictor(name: str, path: Path, warmup: int = 3) -> Predictor:
@@ -61,9 +78,16 @@ def model_predictor(name: str, path: Path, warmup: int = 3) -> Predictor:
 
     def predict(f, n=None):
         n = _frames(f, n)
-        return np.stack([m.predict(_features(f, k, m.features)) for k in range(n)]).astype(np.float64)
+        if m.feature_set == "invariant":
+            from . import neighborhood_features
 
-    return Predictor(name, predict, m.offset_c)
+            X = [neighborhood_features(fr.positions, fr.density, fr.pressure, fr.params, m.features)
+                 for fr in (read_frame(f, k) for k in range(n))]
+        else:
+            X = [_features(f, k, m.features) for k in range(n)]
+        return np.stack([m.predict(x) for x in X]).astype(np.float64)
+
+    return Predictor(name, predict, m.offset_c, target=m.target)
 
 
 def _frames(f, n):
@@ -81,12 +105,21 @@ def ground_truth_predictor(name=EXACT, offset_c=0.0) -> Predictor:
     return Predictor(name, lambda f, n=None: f["phi"][: _frames(f, n)].astype(float), offset_c)
 
 
-def constant_predictor(value: float, offset_c: float = 0.0, name=CONSTANT) -> Predictor:
-    """One value (metres) for every particle of every frame."""
+def exact_surface_predictor(name=EXACT, offset_c=0.0) -> Predictor:
+    """The true s_i / d of every frame: a perfect model of the surface distance."""
+    def predict(f, n=None):
+        return np.stack([surface_target(read_frame(f, k)) for k in range(_frames(f, n))])
+
+    return Predictor(name, predict, offset_c, target="surface_distance")
+
+
+def constant_predictor(value: float, offset_c: float = 0.0, name=CONSTANT, target="phi_zb") -> Predictor:
+    """One value (metres, or units of d for the surface distance) for every particle of
+    every frame."""
     def predict(f, n=None):
         return np.full(f["phi"][: _frames(f, n)].shape, float(value))
 
-    return Predictor(name, predict, offset_c, value=float(value))
+    return Predictor(name, predict, offset_c, value=float(value), target=target)
 
 
 #: The offset search: the bracket (units of d), the coarse grid that finds the basin and the
@@ -96,18 +129,19 @@ OFFSET_GRID = 17
 OFFSET_XTOL_D = 1e-3
 
 
-def fit_offset(runs, predict_run: Callable, d: float, max_frames=12, frame_span=600) -> float:
+def fit_offset(runs, predict_run: Callable, d: float, max_frames=12, frame_span=600,
+               target: str = "phi_zb") -> float:
     """The calibration offset c (metres) minimising the mean symmetric isoline distance to
     ground truth over `max_frames` frames spread over the first `frame_span` frames of the
     training runs (design.md §2; the paper added 0.1). A coarse grid over OFFSET_BOUNDS_D finds
     the basin (the objective is piecewise smooth, not convex), then a bounded scalar
     minimisation refines it to OFFSET_XTOL_D·d. The span bounds the cost of the LSTM, whose
     predictions at frame k need the rollout over every frame before it."""
-    objective = _offset_objective(runs, predict_run, max_frames, frame_span)
+    objective = _offset_objective(runs, predict_run, max_frames, frame_span, method_of(target))
     return _minimise_offset(objective, d)
 
 
-def _offset_objective(runs, predict_run, max_frames, frame_span) -> Callable[[float], float]:
+def _offset_objective(runs, predict_run, max_frames, frame_span, method) -> Callable[[float], float]:
     cases = []  # (frame, φ̂ of the frame, ground-truth isolines, grid)
     for run in runs:
         with open_run(run) as f:
@@ -117,7 +151,7 @@ def _offset_objective(runs, predict_run, max_frames, frame_span) -> Callable[[fl
             tr = None
             for k in ks:
                 fr = read_frame(f, int(k))
-                tr = tr or Tracker(fr.params)
+                tr = tr or Tracker(fr.params, method=method)
                 cases.append((tr, fr, phis[k], tr.frame(fr, phi=False).truth))
 
     def objective(c: float) -> float:
@@ -144,22 +178,25 @@ def _minimise_offset(objective: Callable[[float], float], d: float) -> float:
     return best * d
 
 
-def fit_baselines(runs, d: float, max_frames=12, frame_span=600) -> list[Predictor]:
-    """The `constant` and `exact` baselines fitted on training runs as the models are: the
-    constant's value is the mean target over the fitting frames (the least-squares
-    constant) and each baseline's offset c is fitted by `fit_offset`. With both
-    reconstructions only value + c matters, so the pair is the best constant."""
+def fit_baselines(runs, d: float, max_frames=12, frame_span=600, target: str = "phi_zb") -> list[Predictor]:
+    """The `constant` and `exact` baselines of a target fitted on training runs as the
+    models are: the constant's value is the mean target over the fitting frames (the
+    least-squares constant) and each baseline's offset c is fitted by `fit_offset`. With
+    every reconstruction only value + c matters, so the pair is the best constant."""
     vals = []
     for run in runs:
         with open_run(run) as f:
             n = min(int(f.attrs["frames_completed"]), frame_span)
             ks = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
-            vals.append(np.concatenate([f["phi"][int(k)] for k in ks]))
+            if target == "surface_distance":
+                vals.append(np.concatenate([surface_target(read_frame(f, int(k))) for k in ks]))
+            else:
+                vals.append(np.concatenate([f["phi"][int(k)] for k in ks]))
     value = float(np.mean(np.concatenate(vals)))
-    const = constant_predictor(value)
-    const.offset_c = fit_offset(runs, const.predict, d, max_frames, frame_span)
-    exact = ground_truth_predictor()
-    exact.offset_c = fit_offset(runs, exact.predict, d, max_frames, frame_span)
+    const = constant_predictor(value, target=target)
+    const.offset_c = fit_offset(runs, const.predict, d, max_frames, frame_span, target)
+    exact = exact_surface_predictor() if target == "surface_distance" else ground_truth_predictor()
+    exact.offset_c = fit_offset(runs, exact.predict, d, max_frames, frame_span, target)
     return [const, exact]
 
 
@@ -171,7 +208,7 @@ def run_kernel(f) -> str:
 
 
 def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: int = 0,
-               kernel: str | None = None) -> Path:
+               kernel: str | None = None, spacing: float | None = None) -> Path:
     """The simulation file of a scene, simulated (or resumed) when missing or incomplete;
     re-simulated when it was made with another kernel than `kernel` (when given) or by an
     isotrack with another run-file format."""
@@ -189,9 +226,10 @@ def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: in
         except ValueError:
             pass
         simulate_to_h5(scene, path, frames=frames, seed=seed, resume=not force, force=force,
-                       progress=progress, kernel=kernel)
+                       progress=progress, kernel=kernel, spacing=spacing)
         return path
-    return simulate_to_h5(scene, path, frames=frames, seed=seed, progress=progress, kernel=kernel)
+    return simulate_to_h5(scene, path, frames=frames, seed=seed, progress=progress, kernel=kernel,
+                          spacing=spacing)
 
 
 def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: int,
@@ -205,21 +243,29 @@ def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: i
         d = float(f.attrs["d"])
         ks = range(0, n, max(1, int(stride)))
         cases = []
-        tr = None
+        trackers: dict[str, Tracker] = {}
         for k in ks:
             fr = read_frame(f, k)
-            tr = tr or Tracker(fr.params, dx_factor=dx_factor)
-            t = tr.frame(fr, phi=False, fields=True)
+            if not trackers:
+                trackers = {m: Tracker(fr.params, dx_factor=dx_factor, method=m) for m in ("centroid", "splat")}
+            t = trackers["centroid"].frame(fr, phi=False, fields=True)
             cases.append((k, fr, t.truth_field, t.truth))
+        surface_truth: dict[int, np.ndarray] = {}
         for p in predictors:
             phis = p.predict(f, n)
+            tr = trackers[method_of(p.target)]
             dist, ious, errs = [], [], []
             for k, fr, gt, gl in cases:
                 lt = tr.frame(fr, phi=False, truth=False, fields=True, phi_hat=phis[k],
                               offset_c=p.offset_c)
                 dist.append(isoline_distance(lt.learned, gl, d)[0])
                 ious.append(iou(lt.learned_field, gt))
-                errs.append(rmse(fr.phi, phis[k]) / d)
+                if p.target == "surface_distance":  # s_i is in units of d already
+                    if k not in surface_truth:
+                        surface_truth[k] = surface_target(fr)
+                    errs.append(rmse(surface_truth[k], phis[k]))
+                else:
+                    errs.append(rmse(fr.phi, phis[k]) / d)
             out.append({"scene": scene, "model": p.name, "frames_evaluated": len(cases),
                         "mean_dist_mean_d": float(np.mean(dist)), "iou_mean": float(np.mean(ious)),
                         "rmse_mean_d": float(np.mean(errs))})

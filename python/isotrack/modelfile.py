@@ -20,7 +20,10 @@ Metadata (every value a string; lists and dicts are JSON): ``format="isotrack-mo
 ``version="1"``, ``arch``, ``layers``, ``activation`` (``"leaky_relu"`` or ``"none"``),
 ``negative_slope``, ``features`` (ordered names from ``x, y, p, rho, N``), ``feature_mean``,
 ``feature_std``, ``target_mean``, ``target_std`` (metres), ``offset_c`` (metres), ``training``
-(JSON summary) and, for ``lstm``, ``hidden_size`` and ``window``.
+(JSON summary), ``target`` (``phi_zb``: φ_i in metres, the paper's; ``surface_distance``:
+``s_i / d``), ``feature_set`` (``paper`` or ``invariant``), ``units`` (``m`` or ``d``; these
+three since version 2, a version-1 file is ``phi_zb``/``paper``/``m``) and, for ``lstm``,
+``hidden_size`` and ``window``.
 
 The schema is checked in one place, the Rust core's ``ModelFile::parse``
 (``crates/isotrack-core/src/model.rs``), which this module calls (:func:`check_bytes`) on
@@ -52,7 +55,7 @@ import numpy as np
 from .atomic import atomic_write_bytes
 
 FORMAT_TAG = "isotrack-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 FEATURE_NAMES = ("x", "y", "p", "rho", "N")
 
 __all__ = [
@@ -107,6 +110,9 @@ def model_bytes(
     training: Mapping[str, Any],
     hidden_size: int | None = None,
     window: int | None = None,
+    target: str = "phi_zb",
+    feature_set: str = "paper",
+    units: str = "m",
     where: str = "model_bytes",
 ) -> bytes:
     """The bytes of a model file (safetensors with the metadata above).
@@ -130,6 +136,9 @@ def model_bytes(
         "target_mean": float(target_mean),
         "target_std": float(target_std),
         "offset_c": float(offset_c),
+        "target": str(target),
+        "feature_set": str(feature_set),
+        "units": str(units),
         "training": json_safe(dict(training)),
     }
     if arch == "lstm":
@@ -213,6 +222,9 @@ def set_offset(path: str | os.PathLike[str], c: float) -> None:
         training=meta.get("training", {}),
         hidden_size=meta.get("hidden_size"),
         window=meta.get("window"),
+        target=meta.get("target", "phi_zb"),
+        feature_set=meta.get("feature_set", "paper"),
+        units=meta.get("units", "m"),
     )
 
 

@@ -8,6 +8,7 @@ A run file stores every field as an HDF5 attribute of the same name (:meth:`to_a
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -44,6 +45,10 @@ class Params:
     """Fastest velocity a mouse drag imposes (m/s)."""
     kernel: str
     """Density and pressure kernels: "wendland" or "muller"."""
+    solver: str
+    """Time integrator: "wcsph" or "pbf"."""
+    solver_settings: dict[str, float]
+    """The solver's fixed settings (CFL; PBF: substeps, iteration bounds, tolerance, ...)."""
 
     @classmethod
     def from_core(cls, values: dict[str, Any]) -> Params:
@@ -68,6 +73,8 @@ class Params:
     def to_attrs(self, attrs) -> None:
         """Store every field as an HDF5 attribute of the same name."""
         for key, value in asdict(self).items():
+            if isinstance(value, dict):
+                value = json.dumps(value, sort_keys=True)
             attrs[key] = list(value) if isinstance(value, tuple) else value
 
 
@@ -79,8 +86,10 @@ def _typed(values: dict[str, Any]) -> dict[str, Any]:
             out[f.name] = tuple(float(x) for x in v)
         elif f.name == "open":
             out[f.name] = bool(v)
-        elif f.name == "kernel":
+        elif f.name in ("kernel", "solver"):
             out[f.name] = v.decode() if isinstance(v, bytes) else str(v)
+        elif f.name == "solver_settings":
+            out[f.name] = dict(json.loads(v) if isinstance(v, (str, bytes)) else v)
         else:
             out[f.name] = float(v)
     return out

@@ -231,6 +231,12 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
                     seed_rows.append({"seed": seed, **r})
         atomic_write_text(seeds_path, json.dumps(seed_rows, indent=1))
 
+    step("surface")
+    from .surface_study import surface_study
+
+    if not _done(out / "surface" / "summary.json"):
+        surface_study(out, P, progress, device)
+
     step("report")
     log["finished"] = time.time()
     # Keep earlier (interrupted or resumed) runs: the step that did the work is in one of them.
@@ -634,6 +640,13 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
            "", "Model load (file to first prediction):", "",
            _table([{"model": k, **v} for k, v in t["model_load"].items()],
                   [("model", "model"), ("bytes", "bytes"), ("load_ms", "load ms")]), ""]
+    surface = out / "surface" / "summary.md"
+    if surface.exists():
+        body = surface.read_text().split("\n", 1)[1]  # its own title becomes a section
+        md += ["## The learned surface (the new default pipeline, design.md §12)", "",
+               "Claim (issue 17): from invariant neighbourhood features a network predicts each "
+               "particle's distance to the surface, and the union of discs it implies draws the "
+               "surface — closer than the best constant, at any spacing.", body.strip(), ""]
     md += ["## Discussion", "", _discussion(by, prop, summaries, t, rows, dists), ""]
     text = "\n".join(md)
     atomic_write_text(out / "index.md", text)

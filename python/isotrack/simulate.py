@@ -50,15 +50,16 @@ def simulate_to_h5(
     resume: bool = False,
     progress: bool = True,
     kernel: str | None = None,
+    solver: str | None = None,
 ) -> Path:
     """Simulate `scene` for `frames` frames (frame 0 is the initial state) into `out`;
-    `kernel` overrides the scene's `[physics] kernel`.
+    `kernel` overrides the scene's `[physics] kernel`, `solver` its `[physics] solver`.
 
     Returns the output path. Raises `Interrupted` after a clean stop on SIGINT/SIGTERM.
     """
     out = Path(out)
     _check_writable(out, force, resume)
-    sim = Simulation.from_scene(scene, spacing=spacing, seed=seed, kernel=kernel)
+    sim = Simulation.from_scene(scene, spacing=spacing, seed=seed, kernel=kernel, solver=solver)
     F = int(frames if frames is not None else sim.scene_frames)
     if F < 1:
         raise ValueError(f"frames must be at least 1, got {F}")

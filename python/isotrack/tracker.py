@@ -88,10 +88,12 @@ class TrackedFrame:
 class Tracker:
     """The per-frame pipeline for frames with `params` (a `Simulation`'s or a `Frame`'s):
     grid spacing `dx_factor · d` over the domain; `model` (an `isotrack.Model`) gives φ̂;
-    `method` is the reconstruction M ("centroid", or "softmin" with `tau`, m)."""
+    `method` is the reconstruction: "centroid" (M, the paper's), "softmin" (with `tau`, m) or
+    "splat" (the learned surface's union of discs, values in units of d). Default: what the
+    model's target needs ("splat" for a model of the surface distance, else "centroid")."""
 
     def __init__(self, params: Params, model=None, dx_factor: float = DX_FACTOR,
-                 method: str = "centroid", tau: float | None = None):
+                 method: str | None = None, tau: float | None = None):
         from ._arrays import length
 
         self.params = params
@@ -107,8 +109,12 @@ class Tracker:
         core_model = getattr(model, "_core", None) if model is not None else None
         if model is not None and core_model is None:
             raise TypeError(f"model must be an isotrack.Model, got {type(model).__name__}")
+        if method is None:
+            method = "splat" if model is not None and model.target == "surface_distance" else "centroid"
+        self.method = method
+        features = (float(params.d), float(params.h), float(params.rho0), float(params.k))
         self._core = _core.Tracker(radius, float(params.r_zb), self.origin, self.dx, self.shape,
-                                   method, t, core_model)
+                                   method, t, core_model, features)
 
     @property
     def grid(self) -> tuple[tuple[float, float], float, tuple[int, int]]:
@@ -118,8 +124,9 @@ class Tracker:
     def frame(self, frame, *, phi: bool = True, truth: bool = True, learned: bool | None = None,
               fields: bool = False, phi_hat=None, offset_c: float | None = None) -> TrackedFrame:
         """Run the stages on `frame` (a `Simulation` is read in place). The learned stages
-        run when there is a model or `phi_hat` (per-particle values in m, replacing the
-        model's, with `offset_c` in m, default the model's or 0)."""
+        run when there is a model or `phi_hat` (per-particle values replacing the model's: m
+        for centroid and softmin, units of d for splat; `offset_c` in m, default the model's
+        or 0)."""
         if learned is None:
             learned = self.model is not None or phi_hat is not None
         given = None

@@ -59,7 +59,7 @@ from typing import Any
 import torch
 
 from . import modelfile
-from .dataset import FEATURE_NAMES, dataset_info, feature_columns
+from .dataset import FEATURE_NAMES, PRESETS, dataset_info, feature_columns
 from .models import (
     ARCHS,
     DEFAULT_HIDDEN_SIZE,
@@ -113,10 +113,10 @@ def loss_kind(arch: str) -> str:
 
 
 
-def _check_settings(arch, features, epochs, batch_size, patience, lr, max_samples) -> None:
+def _check_settings(arch, features, names, epochs, batch_size, patience, lr, max_samples) -> None:
     if arch not in ARCHS:
         raise ValueError(f"unknown arch {arch!r}; expected one of {sorted(ARCHS)}")
-    feature_columns(features)  # validates names
+    feature_columns(features, names)  # validates names
     if arch != "linear":
         if epochs < 1:
             raise ValueError(f"epochs must be >= 1, got {epochs}")
@@ -200,13 +200,15 @@ def train(
     with each history row (for tests and custom logging). Returns a summary dict (also
     stored as the model file's ``training`` metadata, less the file paths).
     """
-    features = list(FEATURE_NAMES) if features is None else list(features)
-    _check_settings(arch, features, epochs, batch_size, patience, lr, max_samples)
     data_path = Path(data_path)
+    info = dataset_info(data_path)
+    names = info.get("feature_names", list(FEATURE_NAMES))
+    features = list(names) if features is None else list(features)
+    _check_settings(arch, features, names, epochs, batch_size, patience, lr, max_samples)
+    spec = PRESETS[info.get("preset", "paper")]
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    info = dataset_info(data_path)
     data = prepare(arch, data_path, features, window, max_samples, seed)
     stats, k = data.stats, len(features)
     summary: dict[str, Any] = {
@@ -216,6 +218,8 @@ def train(
         "dataset_scenes": info.get("scenes"),
         "dataset_split": info.get("split"),
         "dataset_kernels": info.get("kernels"),
+        "dataset_solvers": info.get("solvers"),
+        "dataset_preset": info.get("preset", "paper"),
         "n_train": int(data.Zt.shape[0]),
         "n_val": int(data.Zv.shape[0]),
         "seed": int(seed),
@@ -306,6 +310,9 @@ def train(
         training=json.loads(json.dumps(stored, default=str)),
         hidden_size=hidden_size if arch == "lstm" else None,
         window=window if arch == "lstm" else None,
+        target=spec["target"],
+        feature_set=spec["feature_set"],
+        units=spec["units"],
     )
     csv_path, png_path = _write_loss_files(
         history, out_path, f"{arch} ({', '.join(features)}){_LOSS_KIND_TITLE.get(arch, '')}",
@@ -351,10 +358,9 @@ def ablation(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    runs: list[tuple[str, list[str]]] = [
-        (f, [g for g in FEATURE_NAMES if g != f]) for f in FEATURE_NAMES
-    ]
-    runs.append(("none", list(FEATURE_NAMES)))
+    names = dataset_info(data_path).get("feature_names", list(FEATURE_NAMES))
+    runs: list[tuple[str, list[str]]] = [(f, [g for g in names if g != f]) for f in names]
+    runs.append(("none", list(names)))
     rows = []
     histories = {}
     for excluded, feats in runs:

@@ -301,6 +301,31 @@ IsotrackStatus isotrack_tracker_new(double radius,
                                     IsotrackTracker **out);
 
 /**
+ * A tracker as isotrack_tracker_new() that also knows the simulation's spacing `d`, SPH
+ * support `h` (metres), rest density `rho0` and stiffness `k` (p = k(rho - rho0)), so it
+ * runs models of either pipeline: a model of the surface distance (the default pipeline:
+ * invariant features, values in units of d, the splat reconstruction) or of the paper's
+ * phi_i (the centroid reconstruction M). Errors as isotrack_tracker_new(), and
+ * ISOTRACK_ERR_INVALID_ARGUMENT for d, h, rho0 or k not positive and finite.
+ *
+ * # Safety
+ * `model` is NULL or a live model; `out` must be writable.
+ */
+IsotrackStatus isotrack_tracker_new_for_spacing(double radius,
+                                                double R,
+                                                double origin_x,
+                                                double origin_y,
+                                                double dx,
+                                                size_t ny,
+                                                size_t nx,
+                                                double d,
+                                                double h,
+                                                double rho0,
+                                                double k,
+                                                const IsotrackModel *model,
+                                                IsotrackTracker **out);
+
+/**
  * Release a tracker (NULL is a no-op).
  *
  * # Safety

@@ -633,6 +633,68 @@ pub unsafe extern "C" fn isotrack_tracker_new(
             r_big: R,
             grid: g,
             method: Method::Centroid,
+            features: None,
+        };
+        let tracker = Tracker::new(settings, m).map_err(core_err)?;
+        *out = Box::into_raw(Box::new(IsotrackTracker {
+            tracker,
+            last: TrackedFrame::default(),
+        }));
+        Ok(())
+    })
+}
+
+/// A tracker as isotrack_tracker_new() that also knows the simulation's spacing `d`, SPH
+/// support `h` (metres), rest density `rho0` and stiffness `k` (p = k(rho - rho0)), so it
+/// runs models of either pipeline: a model of the surface distance (the default pipeline:
+/// invariant features, values in units of d, the splat reconstruction) or of the paper's
+/// phi_i (the centroid reconstruction M). Errors as isotrack_tracker_new(), and
+/// ISOTRACK_ERR_INVALID_ARGUMENT for d, h, rho0 or k not positive and finite.
+///
+/// # Safety
+/// `model` is NULL or a live model; `out` must be writable.
+#[no_mangle]
+#[allow(non_snake_case, clippy::too_many_arguments)]
+pub unsafe extern "C" fn isotrack_tracker_new_for_spacing(
+    radius: f64,
+    R: f64,
+    origin_x: f64,
+    origin_y: f64,
+    dx: f64,
+    ny: usize,
+    nx: usize,
+    d: f64,
+    h: f64,
+    rho0: f64,
+    k: f64,
+    model: *const IsotrackModel,
+    out: *mut *mut IsotrackTracker,
+) -> IsotrackStatus {
+    guard(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        *out = std::ptr::null_mut();
+        for (name, v) in [("d", d), ("h", h), ("rho0", rho0), ("k", k)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(core_err(isotrack_core::Error::InvalidInput(format!(
+                    "{name} must be positive and finite, got {v}"
+                ))));
+            }
+        }
+        let g = grid(origin_x, origin_y, dx, ny, nx)?;
+        let m = model.as_ref().map(|m| m.model.clone());
+        let surface = m.as_ref().is_some_and(|m| m.target == "surface_distance");
+        let settings = TrackerSettings {
+            radius,
+            r_big: R,
+            grid: g,
+            method: if surface {
+                Method::Splat(isotrack_core::surface::SplatSettings::for_spacing(d))
+            } else {
+                Method::Centroid
+            },
+            features: Some(isotrack_core::features::FeatureParams { d, h, rho0, k }),
         };
         let tracker = Tracker::new(settings, m).map_err(core_err)?;
         *out = Box::into_raw(Box::new(IsotrackTracker {

@@ -9,6 +9,7 @@
 
 use crate::error::{invalid, Result};
 use crate::neighbors::PointIndex;
+use crate::surface::SplatSettings;
 use rayon::prelude::*;
 
 /// Largest grid (nodes) any grid evaluation will allocate: 10⁸ nodes, 800 MB of f64.
@@ -77,6 +78,19 @@ pub enum Method {
     Centroid,
     /// `φ(x) = −τ log Σ exp(−(|x − x_i| + φ̂_i + c)/τ)` over particles within `R`.
     SoftMin { tau: f64 },
+    /// `φ(x) = min(band, min_i (|x − x_i| + φ̂_i·unit + c))`, the union of discs of the
+    /// learned surface (`surface.rs`); the values are in units of `unit` (d).
+    Splat(SplatSettings),
+}
+
+impl Method {
+    /// Metres per unit of the per-particle values this method takes.
+    pub fn value_unit(&self) -> f64 {
+        match self {
+            Method::Splat(s) => s.unit,
+            _ => 1.0,
+        }
+    }
 }
 
 /// Whether `v` holds an inf or NaN: a branch-free scan for values with all exponent bits
@@ -434,7 +448,8 @@ pub fn reconstruct_grid(
     grid.validate()?;
     check_reconstruction(phi, positions.len(), r_big, offset_c, method)?;
     let index = PointIndex::new(positions, r_big);
-    let value: Vec<f64> = index.order.iter().map(|&i| phi[i as usize] + offset_c).collect();
+    let u = method.value_unit();
+    let value: Vec<f64> = index.order.iter().map(|&i| phi[i as usize] * u + offset_c).collect();
     Ok(grid_indexed(&index, &value, r_big, grid, method))
 }
 
@@ -456,6 +471,11 @@ pub(crate) fn grid_indexed(index: &PointIndex, value: &[f64], r_big: f64, grid: 
                     *v = softmin_at(index, value, grid.node(j, i), r_big, tau);
                 }
             });
+        }
+        Method::Splat(st) => {
+            out = crate::surface::splat_grid(&index.sorted, value, st, grid)
+                .expect("inputs checked")
+                .field;
         }
     }
     out
@@ -479,6 +499,9 @@ pub(crate) fn check_reconstruction(phi: &[f64], n: usize, r_big: f64, offset_c: 
         if !(tau.is_finite() && tau > 0.0) {
             return Err(invalid(format!("tau must be positive, got {tau}")));
         }
+    }
+    if let Method::Splat(st) = method {
+        st.validate()?;
     }
     Ok(())
 }

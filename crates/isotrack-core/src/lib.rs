@@ -7,6 +7,7 @@
 pub mod boundary;
 pub mod contour;
 pub mod error;
+pub mod features;
 pub mod geometry;
 pub mod kernels;
 pub mod levelset;
@@ -14,15 +15,17 @@ pub mod mlp;
 pub mod model;
 pub mod narrowband;
 pub mod neighbors;
+pub mod pbf;
 pub mod scene;
 pub mod sph;
+pub mod surface;
 pub mod tracker;
 
 pub use error::{Error, Result};
 pub use kernels::Kernel;
 pub use levelset::{GridSpec, Method, Radius};
 pub use model::Model;
-pub use scene::Scene;
+pub use scene::{Scene, Solver};
 pub use sph::Simulation;
 pub use tracker::Tracker;
 

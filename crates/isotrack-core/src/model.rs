@@ -8,8 +8,14 @@ use crate::mlp::{Activation, Mlp};
 use safetensors::SafeTensors;
 use std::collections::HashMap;
 
-/// The newest model-file version this build reads.
-pub const MODEL_FORMAT_VERSION: u32 = 1;
+/// The newest model-file version this build reads (and the Python package writes). Version 2
+/// added `target`, `feature_set` and `units`; a version-1 file is the paper's pipeline
+/// (`phi_zb`, `paper`, `m`).
+pub const MODEL_FORMAT_VERSION: u32 = 2;
+/// What a model predicts: the paper's φ_i (metres) or the learned surface's `s_i / d`.
+pub const TARGETS: [(&str, &str); 2] = [("phi_zb", "m"), ("surface_distance", "d")];
+/// The feature sets: the paper's five, or the invariant neighbourhood features.
+pub const FEATURE_SETS: [&str; 2] = ["paper", "invariant"];
 /// Feature names a model may use, in their canonical order.
 pub const FEATURE_NAMES: [&str; 5] = ["x", "y", "p", "rho", "N"];
 
@@ -17,6 +23,10 @@ pub const FEATURE_NAMES: [&str; 5] = ["x", "y", "p", "rho", "N"];
 #[derive(Clone, Debug)]
 pub struct Model {
     pub arch: String,
+    /// `phi_zb` or `surface_distance` (see [`ModelFile`]).
+    pub target: String,
+    /// `paper` or `invariant`.
+    pub feature_set: String,
     pub features: Vec<String>,
     pub feature_mean: Vec<f32>,
     pub feature_std: Vec<f32>,
@@ -83,6 +93,12 @@ pub struct ModelFile {
     /// LSTM only: hidden size and window (frames per input sequence).
     pub hidden_size: Option<usize>,
     pub window: Option<usize>,
+    /// `phi_zb` (φ_i, metres) or `surface_distance` (`s_i / d`).
+    pub target: String,
+    /// `paper` (x, y, p, rho, N) or `invariant` (`features::INVARIANT_FEATURES`).
+    pub feature_set: String,
+    /// Unit of the output: `m` or `d`.
+    pub units: String,
     /// Every metadata entry, as stored (JSON strings).
     pub metadata: HashMap<String, String>,
 }
@@ -265,9 +281,47 @@ impl ModelFile {
             tensor(&st, name, shape, &layers)?;
         }
         let n_in = if arch == "lstm" { layers[0] - 1 } else { layers[0] };
+        let text = |key: &str, default: &str| -> Result<String> {
+            match meta.get(key) {
+                Some(v) => Ok(v.clone()),
+                None if version == 1 => Ok(default.to_string()),
+                None => Err(merr(format!("model file metadata lacks [{key:?}]"))),
+            }
+        };
+        let (target, feature_set, units) = (
+            text("target", "phi_zb")?,
+            text("feature_set", "paper")?,
+            text("units", "m")?,
+        );
+        let want_units = TARGETS
+            .iter()
+            .find(|(t, _)| *t == target)
+            .map(|(_, u)| *u)
+            .ok_or_else(|| {
+                merr(format!(
+                    "unknown target {target:?}; expected one of {:?}",
+                    TARGETS.map(|(t, _)| t)
+                ))
+            })?;
+        if units != want_units {
+            return Err(merr(format!(
+                "target {target:?} is in units {want_units:?}, the file says {units:?}"
+            )));
+        }
+        let allowed: &[&str] = match feature_set.as_str() {
+            "paper" => &FEATURE_NAMES,
+            "invariant" => &crate::features::INVARIANT_FEATURES,
+            other => {
+                return Err(merr(format!(
+                    "unknown feature_set {other:?}; expected one of {FEATURE_SETS:?}"
+                )))
+            }
+        };
         for (i, f) in features.iter().enumerate() {
-            if !FEATURE_NAMES.contains(&f.as_str()) {
-                return Err(merr(format!("unknown feature name `{f}`; allowed: {FEATURE_NAMES:?}")));
+            if !allowed.contains(&f.as_str()) {
+                return Err(merr(format!(
+                    "unknown feature name `{f}` for feature_set {feature_set:?}; allowed: {allowed:?}"
+                )));
             }
             if features[..i].contains(f) {
                 return Err(merr(format!("duplicate feature names in {features:?}")));
@@ -318,6 +372,9 @@ impl ModelFile {
             offset_c,
             hidden_size,
             window,
+            target,
+            feature_set,
+            units,
             metadata: meta,
         })
     }
@@ -351,6 +408,8 @@ impl Model {
         let mlp = Mlp::new(&f.layers, weights, act)?;
         Ok(Model {
             arch: f.arch,
+            target: f.target,
+            feature_set: f.feature_set,
             features: f.features,
             feature_mean: f.feature_mean,
             feature_std: f.feature_std,

@@ -8,6 +8,7 @@
 
 use crate::contour::{isolines, Polyline};
 use crate::error::{invalid, Result};
+use crate::features::{invariant_features, FeatureParams, INVARIANT_FEATURES};
 use crate::levelset::{self, check_positions, GridSpec, Method, Radius};
 use crate::model::Model;
 use crate::neighbors::PointIndex;
@@ -20,7 +21,12 @@ pub struct TrackerSettings {
     pub radius: f64,
     pub r_big: f64,
     pub grid: GridSpec,
+    /// The reconstruction of the learned values: `Centroid`/`SoftMin` for models of φ_i,
+    /// `Splat` for models of the surface distance (the model decides; a mismatch is refused).
     pub method: Method,
+    /// What the invariant features need (spacing, support, rest density, stiffness); only
+    /// models with `feature_set = "invariant"` use it.
+    pub features: Option<FeatureParams>,
 }
 
 /// One frame's particles in id order: positions (m), pressure (Pa), density (kg/m², 2D) and
@@ -116,7 +122,52 @@ impl Tracker {
         levelset::check_radius_r(&Radius::Uniform(settings.radius), 0, settings.r_big)?;
         settings.grid.validate()?;
         levelset::check_reconstruction(&[], 0, settings.r_big, 0.0, settings.method)?;
+        if let Some(m) = &model {
+            let splat = matches!(settings.method, Method::Splat(_));
+            match (m.target.as_str(), splat) {
+                ("surface_distance", false) => {
+                    return Err(invalid(
+                        "a model of the surface distance (target \"surface_distance\") draws with the splat \
+                         reconstruction, not centroid or softmin",
+                    ))
+                }
+                ("phi_zb", true) => {
+                    return Err(invalid(
+                        "a model of the paper's φ_i (target \"phi_zb\") draws with the centroid or softmin \
+                         reconstruction, not splat",
+                    ))
+                }
+                _ => {}
+            }
+            if m.feature_set == "invariant" && settings.features.is_none() {
+                return Err(invalid(
+                    "a model of the invariant features needs the tracker's feature parameters",
+                ));
+            }
+        }
         Ok(Tracker { settings, model })
+    }
+
+    /// The model's inputs for a frame, row-major `(n, k)` in its feature order.
+    fn model_inputs(&self, m: &Model, p: &FrameParticles, pos: &[[f64; 2]]) -> Result<Vec<f32>> {
+        if m.feature_set != "invariant" {
+            return frame_features(p, &m.features);
+        }
+        let fp = self.settings.features.expect("checked in new");
+        let all = invariant_features(pos, p.density, p.pressure, fp)?;
+        let w = INVARIANT_FEATURES.len();
+        let cols: Vec<usize> = m
+            .features
+            .iter()
+            .map(|f| INVARIANT_FEATURES.iter().position(|g| g == f).expect("checked on load"))
+            .collect();
+        let mut x = vec![0f32; pos.len() * cols.len()];
+        for (row, src) in x.chunks_mut(cols.len()).zip(all.chunks(w)) {
+            for (o, &c) in row.iter_mut().zip(&cols) {
+                *o = src[c];
+            }
+        }
+        Ok(x)
     }
 
     pub fn settings(&self) -> &TrackerSettings {
@@ -173,7 +224,7 @@ impl Tracker {
                         invalid("the learned stages need a model (the tracker has none) or given values")
                     })?;
                     let t = Instant::now();
-                    let x = frame_features(p, &m.features)?;
+                    let x = self.model_inputs(m, p, &pos)?;
                     out.times.features = t.elapsed().as_secs_f64();
                     let t = Instant::now();
                     let mut y = vec![0.0f32; n];
@@ -184,7 +235,12 @@ impl Tracker {
             };
             levelset::check_reconstruction(&phi_hat, n, s.r_big, offset_c, s.method)?;
             let t = Instant::now();
-            let value: Vec<f64> = index.order.iter().map(|&i| phi_hat[i as usize] + offset_c).collect();
+            let u = s.method.value_unit();
+            let value: Vec<f64> = index
+                .order
+                .iter()
+                .map(|&i| phi_hat[i as usize] * u + offset_c)
+                .collect();
             let field = levelset::grid_indexed(&index, &value, s.r_big, s.grid, s.method);
             out.times.reconstruct = t.elapsed().as_secs_f64();
             let t = Instant::now();
@@ -252,6 +308,7 @@ mod tests {
                 nx: 81,
             },
             method: Method::Centroid,
+            features: None,
         }
     }
 

@@ -31,7 +31,7 @@ fn every_corpus_file_is_accepted_or_refused_as_expected() {
 
 #[test]
 fn native_inference_takes_the_accepted_mlps_and_refuses_the_lstm() {
-    for name in ["good_proposed", "good_linear", "good_no_training"] {
+    for name in ["good_proposed", "good_linear", "good_no_training", "good_surface"] {
         let bytes = std::fs::read(corpus().join(format!("{name}.safetensors"))).unwrap();
         let m = Model::from_bytes(&bytes).unwrap();
         let mut out = vec![0.0f32; 1];

@@ -81,7 +81,7 @@ pub fn zhu_bridson_grid<'py>(
 }
 
 #[pyfunction]
-#[pyo3(signature = (positions, phi, r_big, origin, dx, shape, offset_c, method, tau))]
+#[pyo3(signature = (positions, phi, r_big, origin, dx, shape, offset_c, method, tau, d=None))]
 pub fn reconstruct_grid<'py>(
     py: Python<'py>,
     positions: PyReadonlyArray2<'py, f64>,
@@ -93,10 +93,11 @@ pub fn reconstruct_grid<'py>(
     offset_c: f64,
     method: &str,
     tau: f64,
+    d: Option<f64>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let pts = points_view(&positions)?;
     let phi = phi.as_array().to_vec();
-    let method = method_of(method, tau)?;
+    let method = method_of(method, tau, d)?;
     let g = grid(origin, dx, shape);
     let out = py.detach(|| guard(|| ls::reconstruct_grid(&pts, &phi, r_big, g, offset_c, method)))?;
     Ok(numpy::ndarray::Array2::from_shape_vec(shape, out)
@@ -104,15 +105,60 @@ pub fn reconstruct_grid<'py>(
         .into_pyarray(py))
 }
 
-/// A reconstruction by name: "centroid" or "softmin" (with its τ, m).
-pub(crate) fn method_of(name: &str, tau: f64) -> PyResult<Method> {
+/// A reconstruction by name: "centroid", "softmin" (with its τ, m) or "splat" (the learned
+/// surface's, its lengths from the spacing `d`, m).
+pub(crate) fn method_of(name: &str, tau: f64, d: Option<f64>) -> PyResult<Method> {
     match name {
         "centroid" => Ok(Method::Centroid),
         "softmin" => Ok(Method::SoftMin { tau }),
+        "splat" => match d {
+            Some(d) => Ok(Method::Splat(isotrack_core::surface::SplatSettings::for_spacing(d))),
+            None => Err(PyValueError::new_err("the splat reconstruction needs the spacing d")),
+        },
         other => Err(PyValueError::new_err(format!(
-            "unknown reconstruction method {other:?}; expected 'centroid' or 'softmin'"
+            "unknown reconstruction method {other:?}; expected 'centroid', 'softmin' or 'splat'"
         ))),
     }
+}
+
+/// Signed distance (m) from each particle to the Zhu–Bridson zero isoline drawn at `dx`,
+/// clipped at `±clip` (the learned surface's target, before dividing by d).
+#[pyfunction]
+pub fn surface_distance<'py>(
+    py: Python<'py>,
+    positions: PyReadonlyArray2<'py, f64>,
+    radius: f64,
+    r_big: f64,
+    dx: f64,
+    clip: f64,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let pts = points_view(&positions)?;
+    let out = py.detach(|| guard(|| isotrack_core::surface::surface_distance(&pts, radius, r_big, dx, clip)))?;
+    Ok(out.into_pyarray(py))
+}
+
+/// The invariant features (N, 10) float32 of a frame (`isotrack_core::features`).
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+pub fn invariant_features<'py>(
+    py: Python<'py>,
+    positions: PyReadonlyArray2<'py, f64>,
+    density: PyReadonlyArray1<'py, f32>,
+    pressure: PyReadonlyArray1<'py, f32>,
+    d: f64,
+    h: f64,
+    rho0: f64,
+    k: f64,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    let pts = points_view(&positions)?;
+    let (rho, p) = (density.as_array().to_vec(), pressure.as_array().to_vec());
+    let fp = isotrack_core::features::FeatureParams { d, h, rho0, k };
+    let n = pts.len();
+    let out = py.detach(|| guard(|| isotrack_core::features::invariant_features(&pts, &rho, &p, fp)))?;
+    let w = isotrack_core::features::INVARIANT_FEATURES.len();
+    Ok(numpy::ndarray::Array2::from_shape_vec((n, w), out)
+        .expect("n x width")
+        .into_pyarray(py))
 }
 
 /// Isolines of a (ny, nx) field as a list of (K, 2) arrays.

@@ -43,6 +43,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", isotrack_core::VERSION)?;
     m.add("MAX_GRID_NODES", isotrack_core::levelset::MAX_GRID_NODES)?;
     m.add("MODEL_FORMAT_VERSION", isotrack_core::model::MODEL_FORMAT_VERSION)?;
+    m.add(
+        "INVARIANT_FEATURES",
+        isotrack_core::features::INVARIANT_FEATURES.to_vec(),
+    )?;
+    m.add("SURFACE_CLIP", isotrack_core::surface::S_CLIP)?;
     m.add_class::<sph::Simulation>()?;
     m.add_class::<model::Model>()?;
     m.add_class::<tracker::Tracker>()?;
@@ -53,6 +58,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(levelset::narrowband_grid, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::narrowband_isolines, m)?)?;
     m.add_function(wrap_pyfunction!(model::parse_model_file, m)?)?;
+    m.add_function(wrap_pyfunction!(levelset::surface_distance, m)?)?;
+    m.add_function(wrap_pyfunction!(levelset::invariant_features, m)?)?;
     m.add_function(wrap_pyfunction!(sph::_panic_for_tests, m)?)?;
     Ok(())
 }

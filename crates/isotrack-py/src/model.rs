@@ -57,6 +57,18 @@ impl Model {
         self.inner.arch.clone()
     }
 
+    /// `phi_zb` (φ_i, metres) or `surface_distance` (s_i / d).
+    #[getter]
+    fn target(&self) -> String {
+        self.inner.target.clone()
+    }
+
+    /// `paper` or `invariant`.
+    #[getter]
+    fn feature_set(&self) -> String {
+        self.inner.feature_set.clone()
+    }
+
     #[getter]
     fn offset_c(&self) -> f64 {
         self.inner.offset_c

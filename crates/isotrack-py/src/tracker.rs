@@ -24,7 +24,8 @@ fn slice<'a, T: numpy::Element>(a: &'a PyReadonlyArray1<'_, T>, what: &str) -> P
 #[pymethods]
 impl Tracker {
     #[new]
-    #[pyo3(signature = (radius, r_big, origin, dx, shape, method="centroid", tau=0.0, model=None))]
+    #[pyo3(signature = (radius, r_big, origin, dx, shape, method="centroid", tau=0.0, model=None, features=None))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         radius: f64,
         r_big: f64,
@@ -34,12 +35,15 @@ impl Tracker {
         method: &str,
         tau: f64,
         model: Option<PyRef<'_, Model>>,
+        features: Option<(f64, f64, f64, f64)>,
     ) -> PyResult<Self> {
+        let fp = features.map(|(d, h, rho0, k)| isotrack_core::features::FeatureParams { d, h, rho0, k });
         let settings = TrackerSettings {
             radius,
             r_big,
             grid: grid(origin, dx, shape),
-            method: method_of(method, tau)?,
+            method: method_of(method, tau, fp.map(|f| f.d))?,
+            features: fp,
         };
         let inner = guard(|| CoreTracker::new(settings, model.map(|m| m.inner.clone())))?;
         Ok(Tracker { inner, shape })

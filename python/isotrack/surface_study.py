@@ -1,0 +1,143 @@
+"""The learned-surface study (design.md §12): the new pipeline — invariant features →
+``s_i / d`` → the splat → isolines — trained on the ``train`` scene at one spacing and scored
+on every test scene at three spacings, beside its baselines through the same pipeline:
+
+* ``constant``: the best constant ``s`` (mean target, offset fitted as the model's);
+* ``exact``: the true ``s_i / d`` (what a perfect model would give);
+* the model over seeds (mean and min–max).
+
+It runs the default physics (Wendland kernels, WCSPH), not the paper study's Müller solver,
+and writes ``<out>/surface/``: ``summary.json``, ``summary.md`` and the model files.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_write_text
+from .baselines import CONSTANT, EXACT
+from .scenes import TEST_SCENES
+
+#: The spacings every test scene is scored at (m): 0.7x, 1x and 1.4x the training spacing.
+SPACINGS = (0.014, 0.02, 0.028)
+MODEL = "surface"
+
+
+def _r2(model_path: Path, data: Path) -> float:
+    """R² of the model's ``s_i / d`` on the dataset's validation rows."""
+    from . import load_model
+    from .dataset import load_split
+
+    m = load_model(model_path)
+    _, _, Xv, yv = load_split(data, m.features)
+    if len(yv) == 0:
+        return float("nan")
+    pred = m.predict(Xv).astype(np.float64)
+    y = yv.astype(np.float64)
+    return float(1.0 - np.sum((pred - y) ** 2) / np.sum((y - y.mean()) ** 2))
+
+
+def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> dict:
+    """Run the study at the budget of a reproduce preset ``P``; returns the summary."""
+    from .dataset import build_dataset
+    from .evaluate import (
+        ensure_run,
+        exact_surface_predictor,
+        fit_baselines,
+        fit_offset,
+        model_predictor,
+        scene_metrics,
+    )
+    from .modelfile import set_offset
+    from .train import train
+
+    sdir = Path(out) / "surface"
+    runs = sdir / "runs"
+    sdir.mkdir(parents=True, exist_ok=True)
+    train_run = ensure_run("train", runs, P.train_frames, progress, kernel="wendland")
+    data = sdir / "data" / "train.h5"
+    data.parent.mkdir(exist_ok=True)
+    if not (data.exists() and data.stat().st_size):
+        build_dataset([train_run], data, split="blocks", seed=0, preset="surface",
+                      block_frames=max(2, min(50, P.train_frames // 10)))
+    from .simulate import open_run
+
+    with open_run(train_run) as f:
+        d = float(f.attrs["d"])
+    models = {}
+    for seed in range(P.seeds):
+        path = sdir / "models" / (f"{MODEL}.safetensors" if seed == 0 else f"seed{seed}/{MODEL}.safetensors")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if not (path.exists() and path.stat().st_size):
+            epochs = P.epochs if seed == 0 or P.seed_epochs is None else P.seed_epochs
+            train("proposed", data, path, epochs=epochs, lr=P.lr, device=device, progress=progress,
+                  resume=True, seed=seed, max_samples=P.max_samples)
+            pred = model_predictor(MODEL, path)
+            set_offset(path, fit_offset([train_run], pred.predict, d, P.offset_frames, target=pred.target))
+        models[seed] = path
+    const, exact = fit_baselines([train_run], d, P.offset_frames, target="surface_distance")
+    rows = []
+    for spacing in SPACINGS:
+        for scene in TEST_SCENES:
+            run = ensure_run(scene, runs / f"d{spacing:g}", P.test_frames, progress, kernel="wendland",
+                             spacing=spacing)
+            preds = [const, exact] + [model_predictor(f"{MODEL}#{s}", p) for s, p in models.items()]
+            for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
+                rows.append({"spacing": spacing, **r})
+            if progress:
+                print(f"   surface: {scene} at d = {spacing:g} m")
+    summary = {
+        "spacings": list(SPACINGS), "rows": rows,
+        "r2_validation": [_r2(p, data) for p in models.values()],
+        "baselines": {CONSTANT: {"value_d": const.value, "offset_c_d": const.offset_c / d},
+                      EXACT: {"offset_c_d": exact.offset_c / d}},
+        "offset_c_d": [_offset(p) / d for p in models.values()],
+        "frames": {"train": P.train_frames, "test": P.test_frames, "scored_every": P.seed_eval_stride,
+                   "scored_of_first": P.seed_eval_frames},
+    }
+    atomic_write_text(sdir / "summary.json", json.dumps(summary, indent=1))
+    atomic_write_text(sdir / "summary.md", summary_markdown(summary))
+    return summary
+
+
+def _offset(path: Path) -> float:
+    from . import load_model
+
+    return float(load_model(path).offset_c)
+
+
+def _spread(values) -> str:
+    v = np.asarray(values, dtype=float)
+    if len(v) == 1:
+        return f"{v[0]:.3f}"
+    return f"{v.mean():.3f} [{v.min():.3f}–{v.max():.3f}]"
+
+
+def summary_markdown(s: dict) -> str:
+    """The study's tables: per spacing, each scene's mean isoline distance (d) and IoU."""
+    rows = s["rows"]
+    seeds = sorted({r["model"] for r in rows if r["model"].startswith(MODEL)})
+    L = ["# The learned surface (invariant features → s_i / d → splat)", "",
+         f"Model `{MODEL}` (5-64-32-1 arch on the 10 invariant features) trained on `train` at "
+         f"d = 0.02 m, {len(seeds)} seeds (mean [min–max]); scored on every "
+         f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames of each test "
+         "scene, beside the best constant and the exact target through the same splat.",
+         "", f"Validation R² of s_i / d: {_spread(s['r2_validation'])}.", ""]
+    for metric, label in (("mean_dist_mean_d", "mean isoline distance (d)"), ("iou_mean", "IoU")):
+        L += [f"## {label}", "", "| d (m) | scene | " + " | ".join([MODEL, CONSTANT, EXACT]) + " |",
+              "|---|---|---|---|---|"]
+        for sp in s["spacings"]:
+            for scene in sorted({r["scene"] for r in rows if r["spacing"] == sp}):
+                here = [r for r in rows if r["spacing"] == sp and r["scene"] == scene]
+                model = _spread([r[metric] for r in here if r["model"].startswith(MODEL)])
+                by = {r["model"]: r[metric] for r in here}
+                L.append(f"| {sp:g} | {scene} | {model} | {by[CONSTANT]:.3f} | {by[EXACT]:.3f} |")
+            allm = [r[metric] for r in rows if r["spacing"] == sp and r["model"].startswith(MODEL)]
+            L.append(f"| {sp:g} | **mean** | {np.mean(allm):.3f} | "
+                     f"{np.mean([r[metric] for r in rows if r['spacing'] == sp and r['model'] == CONSTANT]):.3f} | "
+                     f"{np.mean([r[metric] for r in rows if r['spacing'] == sp and r['model'] == EXACT]):.3f} |")
+        L.append("")
+    return "\n".join(L) + "\n"

@@ -1,0 +1,102 @@
+"""The learned surface (issue 17): the target s_i / d, the invariant features, the splat
+reconstruction, models that record their target and feature set, and the tracker drawing
+them — checked on simulated frames."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import isotrack
+import numpy as np
+import pytest
+from isotrack import _core
+from isotrack.metrics import isoline_distance
+from isotrack.modelfile import save_model
+
+
+@pytest.fixture(scope="module")
+def frame():
+    sim = isotrack.Simulation.from_scene("dam_break")
+    sim.step_frame(150)
+    return sim
+
+
+def _target(sim):
+    p = sim.params
+    pos = sim.positions.astype(np.float64)
+    return _core.surface_distance(pos, p.radius, p.r_zb, 0.25 * p.d, _core.SURFACE_CLIP * p.d) / p.d
+
+
+def _surface_model(path, features=("n", "wsum", "offset", "lam2", "grad"), bias=-1.0):
+    k = len(features)
+    save_model(path, "linear", {"layers.0.weight": np.zeros((1, k)), "layers.0.bias": np.zeros(1)},
+               layers=[k, 1], activation="none", negative_slope=0.0, features=list(features),
+               feature_mean=np.zeros(k), feature_std=np.ones(k), target_mean=bias, target_std=1.0,
+               offset_c=0.0, training={}, target="surface_distance", feature_set="invariant", units="d")
+    return isotrack.load_model(path)
+
+
+def test_a_constant_through_the_splat_is_clearly_worse_than_the_exact_target(frame):
+    # The premise of the new pipeline: the values carry the surface. Exact s_i through the
+    # splat draws the Zhu–Bridson isolines; the best of a sweep of constants does not.
+    p = frame.params
+    s = _target(frame)
+    tr = isotrack.Tracker(p, method="splat")
+    truth = tr.frame(frame, phi=False, learned=False).truth
+    exact = isoline_distance(tr.frame(frame, phi=False, truth=False, phi_hat=s).learned, truth, p.d)[0]
+    consts = [isoline_distance(tr.frame(frame, phi=False, truth=False, phi_hat=np.full(len(s), c)).learned,
+                               truth, p.d)[0] for c in np.linspace(-1.5, -0.25, 11)]
+    # measured: exact 0.08 d, the best constant 0.50 d
+    assert exact < 0.15, exact
+    assert min(consts) > 3 * exact, (min(consts), exact)
+
+
+def test_target_is_the_depth_below_the_surface_in_units_of_d(frame):
+    s = _target(frame)
+    assert s.min() == pytest.approx(-_core.SURFACE_CLIP) and s.max() < 0
+    y = frame.positions[:, 1]
+    top = y > np.quantile(y, 0.98)
+    assert np.median(s[top]) > -1.0 and np.median(s[y < 0.05]) < -0.4
+
+
+def test_invariant_features_do_not_change_when_the_frame_is_moved(frame):
+    p = frame.params
+    a = isotrack.neighborhood_features(frame.positions, frame.density, frame.pressure, p)
+    b = isotrack.neighborhood_features(frame.positions + np.float32(0.37), frame.density, frame.pressure, p)
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+    assert a.shape == (len(frame), len(isotrack.INVARIANT_FEATURES))
+
+
+def test_a_surface_model_draws_with_the_splat_and_a_paper_model_is_refused_there(frame, tmp_path):
+    m = _surface_model(tmp_path / "s.safetensors")
+    assert (m.target, m.feature_set) == ("surface_distance", "invariant")
+    tr = isotrack.Tracker(frame.params, m)
+    assert tr.method == "splat"
+    out = tr.frame(frame, phi=False, truth=False)
+    np.testing.assert_array_equal(out.phi_hat, np.full(len(frame), -1.0))
+    same = tr.frame(frame, phi=False, truth=False, phi_hat=np.full(len(frame), -1.0), offset_c=0.0).learned
+    assert len(out.learned) == len(same) > 0
+    with pytest.raises(ValueError, match="splat reconstruction, not centroid"):
+        isotrack.Tracker(frame.params, m, method="centroid")
+    paper = isotrack.constant_model(-0.01)
+    with pytest.raises(ValueError, match="centroid or softmin"):
+        isotrack.Tracker(frame.params, paper, method="splat")
+    const = isotrack.constant_model(-0.8, like=m)
+    assert const.target == "surface_distance" and isotrack.Tracker(frame.params, const).method == "splat"
+
+
+def test_surface_dataset_holds_invariant_features_and_the_distance_target(tmp_path):
+    from isotrack.dataset import build_dataset, load_split
+    from isotrack.simulate import simulate_to_h5
+
+    run = simulate_to_h5("dam_break", tmp_path / "r.h5", frames=4, progress=False)
+    info = build_dataset([run], tmp_path / "s.h5", preset="surface", block_frames=1)
+    assert info["preset"] == "surface"
+    with h5py.File(tmp_path / "s.h5") as f:
+        assert json.loads(f.attrs["feature_names"]) == list(isotrack.INVARIANT_FEATURES)
+        assert f.attrs["target_name"] == "surface_distance" and f.attrs["target_units"] == "d"
+    Xt, yt, Xv, yv = load_split(tmp_path / "s.h5", ["n", "grad"])
+    assert Xt.shape[1] == 2 and (yt >= -_core.SURFACE_CLIP - 1e-5).all() and (yt < 0).all()
+    with pytest.raises(ValueError, match="unknown feature name"):
+        load_split(tmp_path / "s.h5", ["x"])
