@@ -172,10 +172,11 @@ def test_tracker_through_the_c_abi_matches_the_python_tracker(programs, frame):
     got = _parse_tracker(r.stdout)
     x = fr["features"]
     p = isotrack.Simulation.from_scene("dam_break").params
+    R, (ox, oy) = fr["R"], fr["origin"]  # the tracker's grid reaches R beyond the domain
     params = dataclasses.replace(
-        p, d=fr["d"], radius=fr["radius"], r_zb=fr["R"],
-        domain=(*fr["origin"], fr["origin"][0] + (fr["shape"][1] - 1) * fr["dx"],
-                fr["origin"][1] + (fr["shape"][0] - 1) * fr["dx"]))
+        p, d=fr["d"], radius=fr["radius"], r_zb=R,
+        domain=(ox + R, oy + R, ox + (fr["shape"][1] - 1) * fr["dx"] - R,
+                oy + (fr["shape"][0] - 1) * fr["dx"] - R))
     particles = isotrack.tracker.Frame(
         positions=np.ascontiguousarray(x[:, :2]), pressure=x[:, 2], density=x[:, 3],
         neighbors=x[:, 4].astype(np.int32), params=params)

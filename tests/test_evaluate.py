@@ -97,6 +97,17 @@ def test_tiny_reproduce_produces_every_artifact(tmp_path):
     seeds = json.loads((tmp_path / "evaluation" / "seeds.json").read_text())
     assert {r["seed"] for r in seeds if r["model"] == "proposed"} == {0, 1, 2}
     assert "Spread over seeds" in md and "Order of harm over the seeds" in md
+    # The learned-surface study: every test scene at three spacings, the model's three seeds
+    # beside the constant and the exact target, all drawn with the splat.
+    surf = json.loads((tmp_path / "surface" / "summary.json").read_text())
+    got = {(r["spacing"], r["scene"], r["model"]) for r in surf["rows"]}
+    for sp in (0.014, 0.02, 0.028):
+        for s in isotrack.scenes.TEST_SCENES:
+            assert {(sp, s, m) for m in ("constant", "exact", "surface#0", "surface#1", "surface#2")} <= got
+    assert len(surf["r2_validation"]) == 3 and all(np.isfinite(surf["r2_validation"]))
+    model = isotrack.load_model(tmp_path / "surface" / "models" / "surface.safetensors")
+    assert (model.target, model.feature_set) == ("surface_distance", "invariant")
+    assert "The learned surface" in md
     # A second run resumes: nothing is redone and the report is rewritten.
     r2 = run_cli("reproduce", "--tiny", "--out", tmp_path, "--quiet", "--device", "cpu")
     assert r2.returncode == 0, r2.stderr

@@ -62,3 +62,20 @@ def test_run_files_record_the_solver_and_its_settings(tmp_path):
     w = simulate_to_h5("falling_water", tmp_path / "w.h5", frames=2, progress=False)
     with h5py.File(w) as f:
         assert f.attrs["solver"] == "wcsph"
+
+
+def test_a_model_warns_on_frames_of_a_solver_it_was_not_trained_on(tmp_path):
+    import warnings
+
+    from isotrack.tracker import SolverMismatchWarning, model_solvers
+    from test_viewer_protocol import save_random_model
+
+    model = isotrack.load_model(save_random_model(tmp_path / "m.safetensors"))
+    assert model_solvers(model) == ["wcsph"]  # recorded before solvers were: WCSPH
+    pbf = isotrack.Simulation.from_scene("dam_break", spacing=0.05, solver="pbf")
+    with pytest.warns(SolverMismatchWarning, match="trained on frames of the wcsph solver"):
+        isotrack.Tracker(pbf.params, model)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        isotrack.Tracker(isotrack.Simulation.from_scene("dam_break", spacing=0.05).params, model)
+        isotrack.Tracker(pbf.params, isotrack.constant_model(-0.01))

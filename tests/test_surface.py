@@ -74,8 +74,12 @@ def test_a_surface_model_draws_with_the_splat_and_a_paper_model_is_refused_there
     tr = isotrack.Tracker(frame.params, m)
     assert tr.method == "splat"
     out = tr.frame(frame, phi=False, truth=False)
-    np.testing.assert_array_equal(out.phi_hat, np.full(len(frame), -1.0))
-    same = tr.frame(frame, phi=False, truth=False, phi_hat=np.full(len(frame), -1.0), offset_c=0.0).learned
+    # Particles with a full fluid neighbourhood (20 at h = 2.8 d, less a margin of 2) skip the
+    # features and the model: they carry the clip. The others get the model's -1.
+    deep = np.asarray(frame.neighbors) >= 18
+    assert 0 < deep.sum() < len(frame)
+    np.testing.assert_array_equal(out.phi_hat, np.where(deep, -_core.SURFACE_CLIP, -1.0))
+    same = tr.frame(frame, phi=False, truth=False, phi_hat=out.phi_hat, offset_c=0.0).learned
     assert len(out.learned) == len(same) > 0
     with pytest.raises(ValueError, match="splat reconstruction, not centroid"):
         isotrack.Tracker(frame.params, m, method="centroid")
@@ -100,3 +104,16 @@ def test_surface_dataset_holds_invariant_features_and_the_distance_target(tmp_pa
     assert Xt.shape[1] == 2 and (yt >= -_core.SURFACE_CLIP - 1e-5).all() and (yt < 0).all()
     with pytest.raises(ValueError, match="unknown feature name"):
         load_split(tmp_path / "s.h5", ["x"])
+
+
+def test_surface_baselines_are_fitted_in_units_of_d(tmp_path):
+    # The best constant sits near -0.8 d whatever the spacing: value and offset are in units
+    # of d, so the same pair serves a run at another spacing.
+    from isotrack.evaluate import fit_baselines
+    from isotrack.simulate import simulate_to_h5
+
+    run = simulate_to_h5("dam_break", tmp_path / "r.h5", frames=3, progress=False)
+    const, exact = fit_baselines([run], 0.02, max_frames=3, target="surface_distance")
+    assert const.target == exact.target == "surface_distance"
+    assert -1.3 < const.value + const.offset_c < -0.4, (const.value, const.offset_c)
+    assert abs(exact.offset_c) < 0.3, exact.offset_c

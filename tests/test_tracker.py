@@ -30,7 +30,7 @@ def test_every_stage_equals_the_separate_functions(sim, tmp_path):
     out = tr.frame(sim, fields=True)
     p = sim.params
     origin, dx, shape = tr.grid
-    assert dx == DX_FACTOR * p.d and (origin, shape) == domain_grid(p.domain, dx)
+    assert dx == DX_FACTOR * p.d and (origin, shape) == domain_grid(p.domain, dx, p.r_zb)
     np.testing.assert_array_equal(out.phi, isotrack.zhu_bridson_particles(sim.positions,
                                                                           p.radius, p.r_zb))
     gt = isotrack.zhu_bridson_grid(sim.positions, p.radius, p.r_zb, origin, dx, shape)

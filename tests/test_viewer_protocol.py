@@ -265,7 +265,10 @@ def test_server_streams_binary_frames_with_both_isolines_and_stats(live):
     assert f.ms[0] > 0 and all(m >= 0 for m in f.ms)
     x0, y0, x1, y1 = sc["domain"]
     allv = np.concatenate(f.truth_lines)
-    assert (allv[:, 0] >= x0 - 1e-6).all() and (allv[:, 0] <= x1 + 1e-6).all()
+    # The isolines lie on the tracker's grid: the tank and R beyond its walls.
+    m = sc["R"] + 1e-6
+    assert (allv[:, 0] >= x0 - m).all() and (allv[:, 0] <= x1 + m).all()
+    assert allv[:, 0].min() < x0  # the isoline of the fluid on the wall closes outside it
 
 
 def test_bad_messages_get_an_error_and_the_stream_goes_on(live):

@@ -73,13 +73,16 @@ def zhu_bridson_grid(positions, radius, R, origin, dx, shape) -> np.ndarray:
 
 
 def reconstruct_grid(
-    positions, phi_particles, radius, R, origin, dx, shape, offset_c=0.0, method="centroid", tau=None
+    positions, phi_particles, radius, R, origin, dx, shape, offset_c=0.0, method="centroid", tau=None,
+    d=None,
 ) -> np.ndarray:
-    """Level set on a grid from per-particle values (the reconstruction M of design.md §6).
+    """Level set on a grid from per-particle values (design.md §6, §12).
 
     method "centroid": φ(x) = |x − x̄(x)| + Σ w_i(x)(φ̂_i + offset_c) (exactly Zhu–Bridson when
     φ̂ ≡ −radius and offset_c = 0); "softmin": −τ log Σ exp(−(|x − x_i| + φ̂_i + offset_c)/τ),
-    τ = radius/2 by default (0.25 d at the default radius). Lengths in metres.
+    τ = radius/2 by default (0.25 d at the default radius); "splat" (the learned surface):
+    min(band, min_i (|x − x_i| + (φ̂_i + offset_c)·d)) with φ̂_i and offset_c in units of the
+    spacing `d` (required). Other lengths in metres.
     """
     pos = positions_array(positions)
     phi = float_array(phi_particles, "phi_particles", 1)
@@ -90,10 +93,13 @@ def reconstruct_grid(
     off = float(offset_c)
     if not np.isfinite(off):
         raise ValueError("offset_c must be finite")
-    if method not in ("centroid", "softmin"):
-        raise ValueError(f"method must be 'centroid' or 'softmin', got {method!r}")
-    o, d, s = grid_args(origin, dx, shape)
-    return _core.reconstruct_grid(pos, phi, length(R, "R"), o, d, s, off, method, t)
+    if method not in ("centroid", "softmin", "splat"):
+        raise ValueError(f"method must be 'centroid', 'softmin' or 'splat', got {method!r}")
+    if method == "splat" and d is None:
+        raise ValueError("the splat reconstruction needs the particle spacing d (m)")
+    spacing = None if d is None else length(d, "d")
+    o, g, s = grid_args(origin, dx, shape)
+    return _core.reconstruct_grid(pos, phi, length(R, "R"), o, g, s, off, method, t, spacing)
 
 
 def isolines(field, origin, dx, level=0.0) -> list[np.ndarray]:

@@ -555,6 +555,91 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
     return rows
 
 
+def fit_quick_surface_model(path: Path, steps: int = 1500, frames: int = 60, seed: int = 0) -> Path:
+    """Fit a proposed-arch model of the surface distance (the ten invariant features → s_i / d)
+    for a few seconds on the ``train`` scene (default physics), as :func:`fit_quick_model`."""
+    import torch
+
+    import isotrack
+
+    from . import Simulation, _core
+    from .modelfile import save_model
+    from .models import build, model_tensors
+
+    sim = Simulation.from_scene("train", seed=seed)
+    p = sim.params
+    X, y = [], []
+    for _ in range(frames):
+        X.append(isotrack.neighborhood_features(sim.positions, sim.density, sim.pressure, p))
+        pos = sim.positions.astype(np.float64)
+        y.append(_core.surface_distance(pos, p.radius, p.r_zb, 0.25 * p.d, _core.SURFACE_CLIP * p.d) / p.d)
+        sim.step_frame()
+    X = np.concatenate(X).astype(np.float64)
+    y = np.concatenate(y)
+    mean, std = X.mean(0), X.std(0) + 1e-12
+    tm, ts = float(y.mean()), float(y.std() + 1e-12)
+    k = X.shape[1]
+    torch.manual_seed(seed)
+    model = build("proposed", k)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    Xt = torch.from_numpy(((X - mean) / std).astype(np.float32))
+    yt = torch.from_numpy(((y - tm) / ts).astype(np.float32))[:, None]
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        idx = torch.randint(0, len(Xt), (1024,), generator=gen)
+        opt.zero_grad()
+        loss = torch.nn.functional.mse_loss(model(Xt[idx]), yt[idx])
+        loss.backward()
+        opt.step()
+    return save_model(
+        path, "proposed", model_tensors(model), layers=[k, 64, 32, 1], activation="leaky_relu",
+        negative_slope=0.01, features=list(isotrack.INVARIANT_FEATURES), feature_mean=mean, feature_std=std,
+        target_mean=tm, target_std=ts, offset_c=0.0,
+        training={"source": "isotrack bench quick fit", "steps": steps, "frames": frames},
+        target="surface_distance", feature_set="invariant", units="d",
+    )
+
+
+def bench_surface(model_path: Path, sizes, repeats: int) -> list[dict]:
+    """The learned surface's isolines of a frame through the tracker (invariant features of
+    the particles without a full neighbourhood + inference + splat + marching squares)
+    against the Zhu–Bridson full-grid isolines at the same dx, and how far the model's
+    isolines lie from those of the exact target."""
+    import isotrack
+
+    from . import _core
+
+    model = isotrack.load_model(model_path)
+    rows = []
+    for n in sizes:
+        sim = developed(n)
+        p = sim.params
+        pos = np.array(sim.positions, dtype=np.float64)
+        tr = Tracker(p, model)
+        origin, dx, shape = tr.grid
+        truth = tr.frame(sim, phi=False, learned=False).truth
+        out = tr.frame(sim, phi=False, truth=False)
+        s = _core.surface_distance(pos, p.radius, p.r_zb, 0.25 * p.d, _core.SURFACE_CLIP * p.d) / p.d
+        exact = tr.frame(sim, phi=False, truth=False, phi_hat=s, offset_c=0.0).learned
+        stage = {k: [] for k in ("index", "features", "inference", "reconstruct", "learned_contour")}
+
+        def learned():
+            t = tr.frame(sim, phi=False, truth=False).times
+            for k in stage:
+                stage[k].append(t[k])
+
+        row = {"n": len(pos), "nodes": shape[0] * shape[1],
+               "learned_s": timeit(learned, repeats),
+               "zb_full_s": timeit(lambda: tr.frame(sim, phi=False, learned=False), repeats),
+               "deep_frac": float(np.mean(np.asarray(sim.neighbors) >= 18)),
+               "model_mean_dist_d": isoline_distance(out.learned, truth, p.d)[0],
+               "exact_mean_dist_d": isoline_distance(exact, truth, p.d)[0]}
+        row.update({f"{k}_s": float(np.median(v)) for k, v in stage.items() if v})
+        row["learned_vs_zb_full"] = row["learned_s"] / row["zb_full_s"]
+        rows.append(row)
+    return rows
+
+
 def bench_model_load(model_path: Path, onnx_path: Path, tmp: Path, repeats: int) -> dict:
     import onnxruntime as ort
     import torch
@@ -627,6 +712,8 @@ def run_bench(sizes=DEFAULT_SIZES, repeats: int = 5, quick: bool = False, model=
                 res["model"] = str(model)
             model = Path(model)
             onnx_path = ex.submit(export_onnx, model, tmp / "proposed.onnx").result()
+            surface_model = ex.submit(fit_quick_surface_model, tmp / "surface.safetensors",
+                                      steps=100 if quick else 1500, frames=5 if quick else 60).result()
         sections = (
             ("sph", lambda: bench_sph(sizes, repeats)),
             ("solver", lambda: bench_solver(sizes, repeats, 0.1 if quick else SOLVER_SAMPLE_S)),
@@ -636,6 +723,7 @@ def run_bench(sizes=DEFAULT_SIZES, repeats: int = 5, quick: bool = False, model=
             ("reconstruction", lambda: bench_reconstruction_and_frame(
                 model, sizes, repeats, ref_max)),
             ("narrowband", lambda: bench_narrowband(model, sizes, repeats)),
+            ("surface", lambda: bench_surface(surface_model, sizes, repeats)),
             ("model_load", lambda: bench_model_load(model, onnx_path, tmp, max(3, repeats))),
         )
         for name, fn in sections:
@@ -689,6 +777,15 @@ def targets(res: dict) -> list[dict]:
         v = max(g["speedup_with_gate"] for g in nb["gates"].values() if g["hausdorff_d"] <= 0.05)
         add(f"narrow-band isolines incl. the gate >= 10x full grid at {nb['n']} particles "
             "(best exact gate, developed flow)", v, ">= 10", v >= 10)
+    sf = _at(res.get("surface", []), 100_000)
+    if sf:
+        add(f"learned-surface isolines (features + predict + splat + contour) <= 0.5x ZB full grid at "
+            f"{sf['n']} particles", sf["learned_vs_zb_full"], "<= 0.5", sf["learned_vs_zb_full"] <= 0.5)
+        nbs = _at(res["narrowband"], sf["n"])
+        if nbs and abs(nbs["n"] - sf["n"]) < 0.2 * sf["n"]:
+            best = min(g["narrowband_s"] + g["gate_s"] for g in nbs["gates"].values() if g["hausdorff_d"] <= 0.05)
+            add(f"learned-surface isolines <= ZB narrow band incl. its gate at {sf['n']} particles (ratio)",
+                sf["learned_s"] / best, "<= 1", sf["learned_s"] <= best)
     fr = _at(res["frame"], 1500)
     if fr:
         add(f"learned isolines of one displayed frame (ms), {fr['n']} particles",
@@ -792,6 +889,15 @@ def markdown(res: dict) -> str:
                      f"{_fmt(g['narrowband_s'], 'ms')} | {_fmt(r['full_isolines_s'], 'ms')} | "
                      f"{g['speedup_vs_full']:.1f} | {g['speedup_with_gate']:.1f} | "
                      f"{g['hausdorff_d']:.3g} |")
+    if res.get("surface"):
+        L += ["", "| Learned surface isolines (tracker, d/2) | N | index | features | predict | splat | "
+              "contour | learned total | ZB full isolines | learned / ZB | deep (skipped) | "
+              "distance to truth (d): model, exact s |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        L += [f"| | {r['n']} | {_fmt(r.get('index_s'), 'ms')} | {_fmt(r.get('features_s'), 'ms')} | "
+              f"{_fmt(r.get('inference_s'), 'ms')} | {_fmt(r.get('reconstruct_s'), 'ms')} | "
+              f"{_fmt(r.get('learned_contour_s'), 'ms')} | {_fmt(r['learned_s'], 'ms')} | "
+              f"{_fmt(r['zb_full_s'], 'ms')} | {r['learned_vs_zb_full']:.2f} | {r['deep_frac']:.1%} | "
+              f"{r['model_mean_dist_d']:.3f}, {r['exact_mean_dist_d']:.3f} |" for r in res["surface"]]
     ml = res["model_load"]
     L += ["", "| Model load → first prediction | proposed (native) | LSTM h=1000 (torch) | "
           "ONNX Runtime |", "|---|---|---|---|",

@@ -148,6 +148,18 @@ def _read_sim(path: Path) -> dict[str, Any]:
                 "kernel": kernel, "solver": solver, **phys}
 
 
+def _surface_keep(path: Path, info: dict[str, Any]) -> np.ndarray:
+    """(F, N) bool: the particles without a full fluid neighbourhood (``N < lattice count −
+    DEEP_MARGIN``), the only ones a surface model is asked about."""
+    from . import _core
+
+    if info.get("d") is None or info.get("h") is None:
+        raise ValueError(f"simulation file {path} lacks attribute(s) d/h (the surface preset needs them)")
+    full = _core.lattice_count(info["d"], info["h"]) - _core.DEEP_MARGIN
+    with h5py.File(path, "r") as src:
+        return np.asarray(src["neighbors"][: info["frames"]]) < full
+
+
 def _surface_rows(src: h5py.File, info: dict[str, Any], path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, the invariant features ``(F, N, 10)`` and the target ``s_i / d`` ``(F, N)``."""
     from . import _core
@@ -222,7 +234,10 @@ def build_dataset(
     infos = [_read_sim(p) for p in paths]
     if len(infos) > np.iinfo(np.int16).max:
         raise ValueError("too many simulation files for an int16 scene_index")
-    sizes = [info["frames"] * info["n"] for info in infos]
+    # The surface preset keeps only the particles the tracker asks the model about: those
+    # without a full fluid neighbourhood (the tracker gives the others the clip).
+    keeps = [_surface_keep(p, info) if preset == "surface" else None for p, info in zip(paths, infos, strict=True)]
+    sizes = [info["frames"] * info["n"] if k is None else int(k.sum()) for info, k in zip(infos, keeps, strict=True)]
     S = int(sum(sizes))
     rng = np.random.default_rng(seed)
     frame_masks = (
@@ -263,24 +278,24 @@ def build_dataset(
             bad = int(np.count_nonzero(~np.isfinite(phi)))
             if bad:
                 raise ValueError(f"{path}: the target has {bad} non-finite values")
-            sl = slice(row, row + F * N)
-            d_feat[sl] = feats
-            d_tgt[sl] = phi.reshape(-1)
+            keep = np.ones(F * N, bool) if keeps[fi] is None else keeps[fi].reshape(-1)
+            m = int(keep.sum())
+            sl = slice(row, row + m)
+            d_feat[sl] = feats[keep]
+            d_tgt[sl] = phi.reshape(-1)[keep]
             d_scene[sl] = fi
-            d_frame[sl] = np.repeat(np.arange(F, dtype=np.int32), N)
-            d_part[sl] = np.tile(np.arange(N, dtype=np.int32), F)
+            d_frame[sl] = np.repeat(np.arange(F, dtype=np.int32), N)[keep]
+            d_part[sl] = np.tile(np.arange(N, dtype=np.int32), F)[keep]
             if frame_masks is not None:
-                d_split[sl] = np.repeat(frame_masks[fi], N).astype(np.uint8)
-            row += F * N
+                d_split[sl] = np.repeat(frame_masks[fi], N).astype(np.uint8)[keep]
+            row += m
         if frame_masks is None:
             n_val = round(val_fraction * S)
             s = np.zeros(S, dtype=np.uint8)
             s[rng.permutation(S)[:n_val]] = 1
             d_split[:] = s
         else:
-            n_val = sum(
-                int(m.sum()) * info["n"] for m, info in zip(frame_masks, infos, strict=True)
-            )
+            n_val = int(np.count_nonzero(d_split[:]))
         attrs = dst.attrs
         attrs["feature_names"] = json.dumps(list(names))
         attrs["preset"] = preset

@@ -78,13 +78,12 @@ def model_predictor(name: str, path: Path, warmup: int = 3) -> Predictor:
 
     def predict(f, n=None):
         n = _frames(f, n)
-        if m.feature_set == "invariant":
-            from . import neighborhood_features
-
-            X = [neighborhood_features(fr.positions, fr.density, fr.pressure, fr.params, m.features)
-                 for fr in (read_frame(f, k) for k in range(n))]
-        else:
-            X = [_features(f, k, m.features) for k in range(n)]
+        if m.target == "surface_distance":
+            # Through the tracker, as the product computes them (deep particles skipped).
+            frames = [read_frame(f, k) for k in range(n)]
+            tr = Tracker(frames[0].params, m) if frames else None
+            return np.stack([tr.frame(fr, phi=False, truth=False).phi_hat for fr in frames])
+        X = [_features(f, k, m.features) for k in range(n)]
         return np.stack([m.predict(x) for x in X]).astype(np.float64)
 
     return Predictor(name, predict, m.offset_c, target=m.target)
@@ -126,19 +125,23 @@ def constant_predictor(value: float, offset_c: float = 0.0, name=CONSTANT, targe
 #: tolerance of the bounded minimisation that refines it (units of d).
 OFFSET_BOUNDS_D = (-0.6, 0.2)
 OFFSET_GRID = 17
+#: The bracket and grid for the surface distance, whose best constant (about −0.8 d) lies far
+#: from the mean target (about −2.4 d): the offset carries the constant there.
+SURFACE_OFFSET_BOUNDS_D = (-1.0, 3.0)
+SURFACE_OFFSET_GRID = 41
 OFFSET_XTOL_D = 1e-3
 
 
 def fit_offset(runs, predict_run: Callable, d: float, max_frames=12, frame_span=600,
                target: str = "phi_zb") -> float:
-    """The calibration offset c (metres) minimising the mean symmetric isoline distance to
+    """The calibration offset c (metres; units of d for the surface distance) minimising the mean symmetric isoline distance to
     ground truth over `max_frames` frames spread over the first `frame_span` frames of the
     training runs (design.md §2; the paper added 0.1). A coarse grid over OFFSET_BOUNDS_D finds
     the basin (the objective is piecewise smooth, not convex), then a bounded scalar
     minimisation refines it to OFFSET_XTOL_D·d. The span bounds the cost of the LSTM, whose
     predictions at frame k need the rollout over every frame before it."""
     objective = _offset_objective(runs, predict_run, max_frames, frame_span, method_of(target))
-    return _minimise_offset(objective, d)
+    return _minimise_offset(objective, d, target)
 
 
 def _offset_objective(runs, predict_run, max_frames, frame_span, method) -> Callable[[float], float]:
@@ -164,18 +167,21 @@ def _offset_objective(runs, predict_run, max_frames, frame_span, method) -> Call
     return objective
 
 
-def _minimise_offset(objective: Callable[[float], float], d: float) -> float:
+def _minimise_offset(objective: Callable[[float], float], d: float, target: str = "phi_zb") -> float:
     from scipy.optimize import minimize_scalar
 
-    lo, hi = OFFSET_BOUNDS_D
-    grid = np.linspace(lo, hi, OFFSET_GRID)
-    scores = [objective(c * d) for c in grid]
+    surface = target == "surface_distance"
+    lo, hi = SURFACE_OFFSET_BOUNDS_D if surface else OFFSET_BOUNDS_D
+    grid = np.linspace(lo, hi, SURFACE_OFFSET_GRID if surface else OFFSET_GRID)
+    # The surface distance and its offset are in units of d (one model, any spacing).
+    unit = 1.0 if surface else d
+    scores = [objective(c * unit) for c in grid]
     i = int(np.argmin(scores))
     a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-    res = minimize_scalar(lambda c: objective(c * d), bounds=(a, b), method="bounded",
+    res = minimize_scalar(lambda c: objective(c * unit), bounds=(a, b), method="bounded",
                           options={"xatol": OFFSET_XTOL_D})
     best = float(res.x) if res.fun <= scores[i] else float(grid[i])
-    return best * d
+    return best * unit
 
 
 def fit_baselines(runs, d: float, max_frames=12, frame_span=600, target: str = "phi_zb") -> list[Predictor]:

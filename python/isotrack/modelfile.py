@@ -19,7 +19,8 @@ Tensors (all float32, little-endian):
 Metadata (every value a string; lists and dicts are JSON): ``format="isotrack-model"``,
 ``version="1"``, ``arch``, ``layers``, ``activation`` (``"leaky_relu"`` or ``"none"``),
 ``negative_slope``, ``features`` (ordered names from ``x, y, p, rho, N``), ``feature_mean``,
-``feature_std``, ``target_mean``, ``target_std`` (metres), ``offset_c`` (metres), ``training``
+``feature_std``, ``target_mean``, ``target_std``, ``offset_c`` (in the target's ``units``: metres,
+or d for the surface distance), ``training``
 (JSON summary), ``target`` (``phi_zb``: φ_i in metres, the paper's; ``surface_distance``:
 ``s_i / d``), ``feature_set`` (``paper`` or ``invariant``), ``units`` (``m`` or ``d``; these
 three since version 2, a version-1 file is ``phi_zb``/``paper``/``m``) and, for ``lstm``,
@@ -119,7 +120,7 @@ def model_bytes(
 
     ``tensors`` maps names to float arrays (cast to contiguous float32); ``feature_mean`` and
     ``feature_std`` have one value per feature (feature units); ``target_mean``,
-    ``target_std`` and ``offset_c`` are in metres. ``hidden_size`` and ``window`` are
+    ``target_std`` and ``offset_c`` are in the target's units (metres; d for ``surface_distance``). ``hidden_size`` and ``window`` are
     required for ``arch="lstm"``. Raises ``ValueError`` when the pieces do not fit together.
     """
     arrays = {k: np.ascontiguousarray(np.asarray(v, dtype=np.float32)) for k, v in tensors.items()}

@@ -45,7 +45,6 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
     from .dataset import build_dataset
     from .evaluate import (
         ensure_run,
-        exact_surface_predictor,
         fit_baselines,
         fit_offset,
         model_predictor,
@@ -92,9 +91,9 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
     summary = {
         "spacings": list(SPACINGS), "rows": rows,
         "r2_validation": [_r2(p, data) for p in models.values()],
-        "baselines": {CONSTANT: {"value_d": const.value, "offset_c_d": const.offset_c / d},
-                      EXACT: {"offset_c_d": exact.offset_c / d}},
-        "offset_c_d": [_offset(p) / d for p in models.values()],
+        "baselines": {CONSTANT: {"value_d": const.value, "offset_c_d": const.offset_c},
+                      EXACT: {"offset_c_d": exact.offset_c}},
+        "offset_c_d": [_offset(p) for p in models.values()],
         "frames": {"train": P.train_frames, "test": P.test_frames, "scored_every": P.seed_eval_stride,
                    "scored_of_first": P.seed_eval_frames},
     }

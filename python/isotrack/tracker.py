@@ -8,7 +8,7 @@ and shared by every stage. The viewer, `evaluate`, `reproduce`, `track`, the ben
 C ABI (`isotrack_tracker_*`) all go through it.
 
 `domain_grid` is the only grid: spacing `DX_FACTOR · d` (the one default) over the
-domain box, origin at its minimum corner.
+domain box grown by R on every side (isolines along a wall close outside it).
 
 A frame is anything with `positions` (N, 2), `pressure`, `density`, `neighbors` and
 `params` (an `isotrack.Params`) — a live `Simulation` or a `Frame` read from a file.
@@ -29,9 +29,11 @@ from .params import Params
 DX_FACTOR = 0.5
 
 
-def domain_grid(domain, dx: float) -> tuple[tuple[float, float], tuple[int, int]]:
-    """Origin and (ny, nx) of the node grid of spacing dx covering the domain box."""
+def domain_grid(domain, dx: float, margin: float = 0.0) -> tuple[tuple[float, float], tuple[int, int]]:
+    """Origin and (ny, nx) of the node grid of spacing dx covering the domain box grown by
+    `margin` (m) on every side."""
     x0, y0, x1, y1 = (float(v) for v in domain)
+    x0, y0, x1, y1 = x0 - margin, y0 - margin, x1 + margin, y1 + margin
     nx = int(math.ceil((x1 - x0) / dx - 1e-9)) + 1
     ny = int(math.ceil((y1 - y0) / dx - 1e-9)) + 1
     return (x0, y0), (ny, nx)
@@ -103,12 +105,18 @@ class Tracker:
             raise ValueError(f"dx_factor must be a positive finite number (the grid spacing in units of d), "
                              f"got {dx_factor!r}")
         self.dx = f * float(params.d)
-        self.origin, self.shape = domain_grid(params.domain, self.dx)
+        # The grid reaches R beyond the walls: the ZB surface of fluid resting on a wall lies
+        # about r outside it, and a grid that stopped at the wall cut it into fragments along
+        # the boundary row, whose sign flips with rounding (measured: the learned surface's
+        # isolines 0.61 d from the truth on such a grid, 0.31 d on this one).
+        self.origin, self.shape = domain_grid(params.domain, self.dx, length(float(params.r_zb), "R"))
         radius = float(params.radius)
         t = 0.5 * radius if tau is None else length(tau, "tau")
         core_model = getattr(model, "_core", None) if model is not None else None
         if model is not None and core_model is None:
             raise TypeError(f"model must be an isotrack.Model, got {type(model).__name__}")
+        if model is not None:
+            _warn_other_solver(model, params)
         if method is None:
             method = "splat" if model is not None and model.target == "surface_distance" else "centroid"
         self.method = method
@@ -124,9 +132,9 @@ class Tracker:
     def frame(self, frame, *, phi: bool = True, truth: bool = True, learned: bool | None = None,
               fields: bool = False, phi_hat=None, offset_c: float | None = None) -> TrackedFrame:
         """Run the stages on `frame` (a `Simulation` is read in place). The learned stages
-        run when there is a model or `phi_hat` (per-particle values replacing the model's: m
-        for centroid and softmin, units of d for splat; `offset_c` in m, default the model's
-        or 0)."""
+        run when there is a model or `phi_hat` (per-particle values replacing the model's) and
+        `offset_c` (default the model's, or 0), both in the reconstruction's unit: metres for
+        centroid and softmin, units of d for splat."""
         if learned is None:
             learned = self.model is not None or phi_hat is not None
         given = None
@@ -147,6 +155,37 @@ class Tracker:
             np.ascontiguousarray(frame.neighbors, np.int32),
             phi, truth, learned, fields, given, off)
         return TrackedFrame(**out)
+
+
+class SolverMismatchWarning(UserWarning):
+    """A model used on frames of another solver than the one it was trained on."""
+
+
+def model_solvers(model) -> list[str]:
+    """The solvers of the frames a model was trained on (its training summary's
+    `dataset_solvers`; models from before solvers were recorded: WCSPH, the only one then)."""
+    import json
+
+    try:
+        training = json.loads(model.metadata.get("training", "{}"))
+    except ValueError:
+        training = {}
+    solvers = training.get("dataset_solvers") if isinstance(training, dict) else None
+    return sorted(set(solvers)) if solvers else ["wcsph"]
+
+
+def _warn_other_solver(model, params: Params) -> None:
+    """Warn (not refuse: the features keep their meaning, the values shift) when a model meets
+    frames of a solver it was not trained on: PBF's pressure is the constraint's, not k(ρ − ρ0)."""
+    import warnings
+
+    if getattr(model, "name", None) == "constant":
+        return  # a baseline predicts the same whatever the solver
+    solvers = model_solvers(model)
+    if params.solver not in solvers:
+        warnings.warn(f"the model was trained on frames of the {', '.join(solvers)} solver; these frames come "
+                      f"from {params.solver} (its pressure and density differ): expect other errors",
+                      SolverMismatchWarning, stacklevel=3)
 
 
 def _f32_points(positions) -> np.ndarray:

@@ -108,23 +108,68 @@ pub fn invariant_features(
         return Err(invalid(format!("density and pressure must be finite (value {i})")));
     }
     let index = PointIndex::new(positions, WIDE * fp.h);
-    Ok(features_with(&index, positions, density, pressure, fp))
+    Ok(features_with(&index, positions, density, pressure, fp, None))
 }
 
-/// As [`invariant_features`] with an index built for radius `≥ WIDE · h` (the tracker's).
+/// The fluid neighbour count (self excluded, within `h`) of a particle deep in a full square
+/// lattice of spacing `d`: 20 at the default `h = 2.8 d`.
+pub fn lattice_count(d: f64, h: f64) -> i32 {
+    let n = (h / d).ceil() as i64 + 1;
+    let mut c = 0;
+    for j in -n..=n {
+        for i in -n..=n {
+            let r = ((i * i + j * j) as f64).sqrt() * d;
+            if r > 0.0 && r < h {
+                c += 1;
+            }
+        }
+    }
+    c
+}
+
+/// As [`invariant_features`] for the particles `which` only (rows in that order).
+pub fn invariant_features_of(
+    positions: &[[f64; 2]],
+    density: &[f32],
+    pressure: &[f32],
+    fp: FeatureParams,
+    which: &[u32],
+) -> Result<Vec<f32>> {
+    check_positions(positions)?;
+    fp.validate()?;
+    let n = positions.len();
+    if density.len() != n || pressure.len() != n {
+        return Err(invalid(format!(
+            "density ({}) and pressure ({}) need one value per particle ({n})",
+            density.len(),
+            pressure.len()
+        )));
+    }
+    if let Some(&i) = which.iter().find(|&&i| i as usize >= n) {
+        return Err(invalid(format!("particle {i} is out of range ({n} particles)")));
+    }
+    let index = PointIndex::new(positions, WIDE * fp.h);
+    Ok(features_with(&index, positions, density, pressure, fp, Some(which)))
+}
+
+/// As [`invariant_features`] with an index built for radius `≥ WIDE · h`, for every particle
+/// or only those in `which`.
 pub(crate) fn features_with(
     index: &PointIndex,
     positions: &[[f64; 2]],
     density: &[f32],
     pressure: &[f32],
     fp: FeatureParams,
+    which: Option<&[u32]>,
 ) -> Vec<f32> {
     let width = INVARIANT_FEATURES.len();
     let FeatureParams { d, h, rho0, k } = fp;
     let norm = 1.0 / lattice_wsum(d, h);
     let wide = WIDE * h;
-    let mut out = vec![0f32; positions.len() * width];
-    out.par_chunks_mut(width).enumerate().for_each(|(i, row)| {
+    let rows = which.map_or(positions.len(), <[u32]>::len);
+    let mut out = vec![0f32; rows * width];
+    out.par_chunks_mut(width).enumerate().for_each(|(r, row)| {
+        let i = which.map_or(r, |w| w[r] as usize);
         let q = positions[i];
         let (mut cnt, mut cnt_wide) = (0u32, 0u32);
         let mut wsum = wendland(0.0, h);
@@ -237,6 +282,28 @@ mod tests {
         for (x, y) in fa.iter().zip(&fb) {
             assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "{x} vs {y}");
         }
+    }
+
+    #[test]
+    fn a_subset_gets_the_rows_of_the_full_call_and_the_lattice_count_is_twenty() {
+        let d = 0.02;
+        let pts = lattice(15, 12, d, [0.1, 0.2]);
+        let n = pts.len();
+        let fp = FeatureParams {
+            d,
+            h: 2.8 * d,
+            rho0: 1000.0,
+            k: 2000.0,
+        };
+        let (rho, p) = (vec![1000.0; n], vec![3.0; n]);
+        let all = invariant_features(&pts, &rho, &p, fp).unwrap();
+        let which = [7u32, 0, 90, 179];
+        let sub = invariant_features_of(&pts, &rho, &p, fp, &which).unwrap();
+        for (r, &i) in which.iter().enumerate() {
+            assert_eq!(&sub[r * 10..(r + 1) * 10], &all[i as usize * 10..(i as usize + 1) * 10]);
+        }
+        assert!(invariant_features_of(&pts, &rho, &p, fp, &[n as u32]).is_err());
+        assert_eq!(lattice_count(d, 2.8 * d), 20);
     }
 
     #[test]

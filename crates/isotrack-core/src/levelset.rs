@@ -78,8 +78,9 @@ pub enum Method {
     Centroid,
     /// `φ(x) = −τ log Σ exp(−(|x − x_i| + φ̂_i + c)/τ)` over particles within `R`.
     SoftMin { tau: f64 },
-    /// `φ(x) = min(band, min_i (|x − x_i| + φ̂_i·unit + c))`, the union of discs of the
-    /// learned surface (`surface.rs`); the values are in units of `unit` (d).
+    /// `φ(x) = min(band, min_i (|x − x_i| + (φ̂_i + c)·unit))`, the union of discs of the
+    /// learned surface (`surface.rs`); the values and the offset are in units of `unit` (d),
+    /// so a model and its offset serve any spacing.
     Splat(SplatSettings),
 }
 
@@ -435,7 +436,8 @@ pub fn zhu_bridson_grid(positions: &[[f64; 2]], radius: Radius, r_big: f64, grid
 }
 
 /// Reconstruction `M` of a grid field from per-particle values `phi` (metres) plus the
-/// calibration `offset_c` (metres), by `method`. Row-major `(ny, nx)`.
+/// calibration `offset_c` (in the values' unit: metres, or d for the splat), by `method`.
+/// Row-major `(ny, nx)`.
 pub fn reconstruct_grid(
     positions: &[[f64; 2]],
     phi: &[f64],
@@ -449,7 +451,7 @@ pub fn reconstruct_grid(
     check_reconstruction(phi, positions.len(), r_big, offset_c, method)?;
     let index = PointIndex::new(positions, r_big);
     let u = method.value_unit();
-    let value: Vec<f64> = index.order.iter().map(|&i| phi[i as usize] * u + offset_c).collect();
+    let value: Vec<f64> = index.order.iter().map(|&i| (phi[i as usize] + offset_c) * u).collect();
     Ok(grid_indexed(&index, &value, r_big, grid, method))
 }
 

@@ -8,7 +8,12 @@
 
 use crate::contour::{isolines, Polyline};
 use crate::error::{invalid, Result};
-use crate::features::{invariant_features, FeatureParams, INVARIANT_FEATURES};
+use crate::features::{invariant_features, invariant_features_of, lattice_count, FeatureParams, INVARIANT_FEATURES};
+use crate::surface::S_CLIP;
+
+/// How many neighbours below a full lattice's count a particle may miss and still be
+/// treated as deep (a particle one spacing below a flat surface misses 3 at `h = 2.8 d`).
+pub const DEEP_MARGIN: i32 = 2;
 use crate::levelset::{self, check_positions, GridSpec, Method, Radius};
 use crate::model::Model;
 use crate::neighbors::PointIndex;
@@ -40,7 +45,8 @@ pub struct FrameParticles<'a> {
 }
 
 /// Where the learned values come from: the tracker's model, or values given by the caller
-/// (an LSTM rollout, a baseline) with their offset_c c (m).
+/// (an LSTM rollout, a baseline) with their offset c, both in the reconstruction's value
+/// unit (metres for centroid and softmin, d for the splat).
 #[derive(Clone, Copy, Debug)]
 pub enum Values<'a> {
     Model,
@@ -148,20 +154,36 @@ impl Tracker {
         Ok(Tracker { settings, model })
     }
 
-    /// The model's inputs for a frame, row-major `(n, k)` in its feature order.
-    fn model_inputs(&self, m: &Model, p: &FrameParticles, pos: &[[f64; 2]]) -> Result<Vec<f32>> {
+    /// For a model of the surface distance: which particles have a full fluid neighbourhood
+    /// (`N ≥ lattice count − DEEP_MARGIN`), at least `h − d` below any surface and so deeper
+    /// than the splat's gate; `None` for other models.
+    fn deep_particles(&self, m: &Model, p: &FrameParticles) -> Option<Vec<bool>> {
+        if m.target != "surface_distance" {
+            return None;
+        }
+        let fp = self.settings.features?;
+        let full = lattice_count(fp.d, fp.h) - DEEP_MARGIN;
+        Some(p.neighbors.iter().map(|&c| c >= full).collect())
+    }
+
+    /// The model's inputs for a frame, row-major `(n, k)` in its feature order, for the
+    /// particles `which` (all when `None`).
+    fn model_inputs(&self, m: &Model, p: &FrameParticles, pos: &[[f64; 2]], which: Option<&[u32]>) -> Result<Vec<f32>> {
         if m.feature_set != "invariant" {
             return frame_features(p, &m.features);
         }
         let fp = self.settings.features.expect("checked in new");
-        let all = invariant_features(pos, p.density, p.pressure, fp)?;
+        let all = match which {
+            Some(w) => invariant_features_of(pos, p.density, p.pressure, fp, w)?,
+            None => invariant_features(pos, p.density, p.pressure, fp)?,
+        };
         let w = INVARIANT_FEATURES.len();
         let cols: Vec<usize> = m
             .features
             .iter()
             .map(|f| INVARIANT_FEATURES.iter().position(|g| g == f).expect("checked on load"))
             .collect();
-        let mut x = vec![0f32; pos.len() * cols.len()];
+        let mut x = vec![0f32; which.map_or(pos.len(), <[u32]>::len) * cols.len()];
         for (row, src) in x.chunks_mut(cols.len()).zip(all.chunks(w)) {
             for (o, &c) in row.iter_mut().zip(&cols) {
                 *o = src[c];
@@ -224,13 +246,30 @@ impl Tracker {
                         invalid("the learned stages need a model (the tracker has none) or given values")
                     })?;
                     let t = Instant::now();
-                    let x = self.model_inputs(m, p, &pos)?;
+                    // A surface model skips the particles with a full fluid neighbourhood:
+                    // they are deeper than the splat's gate (module docs), so they carry
+                    // the clip without features or inference.
+                    let skip = self.deep_particles(m, p);
+                    let which: Option<Vec<u32>> = skip
+                        .as_ref()
+                        .map(|deep| (0..n as u32).filter(|&i| !deep[i as usize]).collect());
+                    let x = self.model_inputs(m, p, &pos, which.as_deref())?;
                     out.times.features = t.elapsed().as_secs_f64();
                     let t = Instant::now();
-                    let mut y = vec![0.0f32; n];
+                    let mut y = vec![0.0f32; which.as_ref().map_or(n, Vec::len)];
                     m.predict_into(&x, &mut y)?;
+                    let phi_hat = match &which {
+                        Some(w) => {
+                            let mut all = vec![-S_CLIP; n];
+                            for (&i, v) in w.iter().zip(&y) {
+                                all[i as usize] = *v as f64;
+                            }
+                            all
+                        }
+                        None => y.iter().map(|&v| v as f64).collect(),
+                    };
                     out.times.inference = t.elapsed().as_secs_f64();
-                    (y.iter().map(|&v| v as f64).collect(), m.offset_c)
+                    (phi_hat, m.offset_c)
                 }
             };
             levelset::check_reconstruction(&phi_hat, n, s.r_big, offset_c, s.method)?;
@@ -239,7 +278,7 @@ impl Tracker {
             let value: Vec<f64> = index
                 .order
                 .iter()
-                .map(|&i| phi_hat[i as usize] * u + offset_c)
+                .map(|&i| (phi_hat[i as usize] + offset_c) * u)
                 .collect();
             let field = levelset::grid_indexed(&index, &value, s.r_big, s.grid, s.method);
             out.times.reconstruct = t.elapsed().as_secs_f64();

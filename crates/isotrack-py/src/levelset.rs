@@ -274,3 +274,10 @@ pub fn narrowband_isolines<'py>(
     let lines = polylines(py, nb.lines);
     Ok((lines, nb.tiles, nb.tiles_total, nb.nodes, nb.gated, nb.indexed))
 }
+
+/// The fluid neighbour count of a particle deep in a full square lattice (spacing `d`,
+/// support `h`, m); the tracker treats `N ≥ lattice_count − DEEP_MARGIN` as deep.
+#[pyfunction]
+pub fn lattice_count(d: f64, h: f64) -> i32 {
+    isotrack_core::features::lattice_count(d, h)
+}

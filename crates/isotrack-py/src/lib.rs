@@ -48,6 +48,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         isotrack_core::features::INVARIANT_FEATURES.to_vec(),
     )?;
     m.add("SURFACE_CLIP", isotrack_core::surface::S_CLIP)?;
+    m.add("SURFACE_GATE", isotrack_core::surface::GATE)?;
+    m.add("DEEP_MARGIN", isotrack_core::tracker::DEEP_MARGIN)?;
     m.add_class::<sph::Simulation>()?;
     m.add_class::<model::Model>()?;
     m.add_class::<tracker::Tracker>()?;
@@ -60,6 +62,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(model::parse_model_file, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::surface_distance, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::invariant_features, m)?)?;
+    m.add_function(wrap_pyfunction!(levelset::lattice_count, m)?)?;
     m.add_function(wrap_pyfunction!(sph::_panic_for_tests, m)?)?;
     Ok(())
 }
