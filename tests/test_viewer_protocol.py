@@ -512,3 +512,15 @@ def test_unknown_scene_or_model_path_fails_at_startup(tmp_path):
         server.create_app("no_such_scene")
     with pytest.raises(FileNotFoundError):
         server.create_app("pool_mouse", model=tmp_path / "missing.safetensors")
+
+
+def test_viewer_runs_every_scene_with_the_solver_it_is_given():
+    from isotrack.viewer import server
+
+    app = server.create_app("dam_break", solver="pbf")
+    assert app is not None
+    cat = server.Catalog("dam_break", None, None, 0.05, "pbf")
+    sim = isotrack.Simulation.from_scene(cat.scenes["dam_break"], spacing=cat.spacing, solver=cat.solver)
+    assert sim.params.solver == "pbf"
+    with pytest.raises(ValueError, match="unknown solver 'sph'"):
+        server.create_app("dam_break", solver="sph")

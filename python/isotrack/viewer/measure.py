@@ -48,8 +48,8 @@ def random_model(path: Path, seed: int = 0) -> Path:
 
 
 def measure_one(browser, scene: str, spacing: float | None, model: Path, seconds: float,
-                warmup: float) -> dict:
-    app = create_app(scene, model=model, spacing=spacing)
+                warmup: float, solver: str | None = None) -> dict:
+    app = create_app(scene, model=model, spacing=spacing, solver=solver)
     with BackgroundServer(app) as srv:
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         try:
@@ -93,6 +93,8 @@ def register(subparsers) -> None:
     p.add_argument("--seconds", type=positive_float, default=8.0,
                    help="measuring window per resolution")
     p.add_argument("--warmup", type=positive_float, default=2.0, help="seconds before measuring")
+    p.add_argument("--solver", choices=["wcsph", "pbf"], default=None,
+                   help="time integrator (default: the scene's, WCSPH)")
     p.add_argument("--chromium", default="/usr/bin/chromium")
     p.set_defaults(func=measure)
 
@@ -108,7 +110,7 @@ def measure(args) -> int:
         try:
             for sp in spacings:
                 rows.append(measure_one(browser, args.scene, sp, model, args.seconds,
-                                        args.warmup))
+                                        args.warmup, args.solver))
                 r = rows[-1]
                 print(f"{r['scene']} N={r['n']}: page {r['fps']:.2f} FPS "
                       f"(received {r['receive_fps']:.2f}/s), {r['bytes_per_frame'] / 1024:.1f} kB"

@@ -44,11 +44,13 @@ log = logging.getLogger("isotrack.viewer")
 class Catalog:
     """Scenes and models the server offers, by name (names only ever index these dicts)."""
 
-    def __init__(self, scene: str | Path, model, models_dir, spacing: float | None):
+    def __init__(self, scene: str | Path, model, models_dir, spacing: float | None,
+                 solver: str | None = None):
         from isotrack import Model, builtin_names
         from isotrack.scenes import scene_text
 
         self.spacing = spacing
+        self.solver = solver
         self.scenes: dict[str, str] = {n: n for n in builtin_names()}
         s = str(scene)
         if s in self.scenes:
@@ -196,7 +198,7 @@ class Session:
         from isotrack import Simulation
 
         src = self.catalog.scenes[self.scene]
-        self.sim = Simulation.from_scene(src, spacing=self.catalog.spacing)
+        self.sim = Simulation.from_scene(src, spacing=self.catalog.spacing, solver=self.catalog.solver)
         self.epoch += 1
         self._release_drag = False
         p = self.sim.params
@@ -438,13 +440,14 @@ def origin_allowed(origin: str | None, host: str | None, allowed_origins) -> boo
 
 def create_app(scene: str | Path = "pool_mouse", model=None, models_dir=None,
                allowed_origins=None, *, spacing: float | None = None, debug: bool = False,
-               allowed_hosts=LOOPBACK_HOSTS):
+               allowed_hosts=LOOPBACK_HOSTS, solver: str | None = None):
     """The viewer as a Starlette app.
 
     scene: built-in name or TOML path to start with; model: a model file path (or a loaded
     `isotrack.Model`) to start with; models_dir: a directory whose `*.safetensors` models the
     client may pick by name; allowed_origins: extra WebSocket origins ("http://host:port");
-    spacing: particle spacing d (m) overriding every scene's; debug: add `GET /debug/state`
+    spacing: particle spacing d (m) overriding every scene's; solver: "wcsph" or "pbf"
+    overriding every scene's `[physics] solver`; debug: add `GET /debug/state`
     (last frame of every session, for tests); allowed_hosts: Host header names accepted
     ("*" for any). The live sessions are in `app.state.sessions`.
     """
@@ -454,7 +457,11 @@ def create_app(scene: str | Path = "pool_mouse", model=None, models_dir=None,
     from starlette.staticfiles import StaticFiles
     from starlette.websockets import WebSocketDisconnect
 
-    catalog = Catalog(scene, model, models_dir, spacing)
+    catalog = Catalog(scene, model, models_dir, spacing, solver)
+    if solver is not None:  # refuse a bad name now, not when the first page connects
+        from isotrack.scenes import scene_text, with_solver
+
+        with_solver(scene_text(catalog.scenes[catalog.start_scene]), solver)
     sessions: set[Session] = set()
 
     async def index(request):
@@ -589,12 +596,13 @@ class BackgroundServer:
 
 
 def serve(scene="pool_mouse", model=None, host: str = "127.0.0.1", port: int = 8765,
-          models_dir=None, *, spacing: float | None = None, allowed_origins=None) -> None:
+          models_dir=None, *, spacing: float | None = None, allowed_origins=None,
+          solver: str | None = None) -> None:
     """Run the viewer with uvicorn until interrupted; prints the URL to open."""
     import uvicorn
 
     loopback = host in LOOPBACK_HOSTS
-    app = create_app(scene, model, models_dir, allowed_origins, spacing=spacing,
+    app = create_app(scene, model, models_dir, allowed_origins, spacing=spacing, solver=solver,
                      allowed_hosts=LOOPBACK_HOSTS if loopback else ("*",))
     shown = f"[{host}]" if ":" in host else host
     print(f"isotrack viewer: http://{shown}:{port}/  (Ctrl-C to stop)", flush=True)
@@ -615,6 +623,8 @@ def register(subparsers) -> None:
                    help="directory of model files the page may choose from")
     p.add_argument("--spacing", type=positive_float, default=None,
                    help="particle spacing d in metres (overrides the scene's resolution)")
+    p.add_argument("--solver", choices=["wcsph", "pbf"], default=None,
+                   help="time integrator for every scene (default: each scene's, WCSPH)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=positive_int, default=8765, help="port (default 8765)")
     p.set_defaults(func=_cmd_view)
@@ -624,5 +634,5 @@ def _cmd_view(args) -> int:
     if args.port > 65535:
         raise ValueError(f"port must be at most 65535, got {args.port}")
     serve(args.scene, args.model, host=args.host, port=args.port, models_dir=args.models_dir,
-          spacing=args.spacing)
+          spacing=args.spacing, solver=args.solver)
     return 0
