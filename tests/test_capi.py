@@ -247,3 +247,29 @@ def test_header_is_generated_and_complete(libdir):
         r = _run([compiler, "-fsyntax-only", std, "-Wall", "-Wextra", "-pedantic", "-Werror",
                   "-x", lang, str(HEADER)])
         assert r.returncode == 0, r.stderr
+
+
+def test_tracker_for_spacing_takes_surface_models_and_checks_its_lengths(libdir):
+    # ctypes on the shared library: the spacing-aware constructor accepts a model of the
+    # surface distance (the splat), the plain one refuses it, and bad lengths are named.
+    import ctypes
+
+    lib = ctypes.CDLL(str(libdir / "libisotrack_capi.so"))
+    lib.isotrack_last_error_message.restype = ctypes.c_char_p
+    corpus = Path(__file__).parent / "model_corpus"
+    model = ctypes.c_void_p()
+    assert lib.isotrack_model_load_file(str(corpus / "good_surface.safetensors").encode(), ctypes.byref(model)) == 0
+    f64, sz = ctypes.c_double, ctypes.c_size_t
+    grid = (f64(0.01), f64(0.04), f64(0.0), f64(0.0), f64(0.01), sz(50), sz(80))
+    phys = (f64(0.02), f64(0.056), f64(1000.0), f64(2000.0))
+    tr = ctypes.c_void_p()
+    try:
+        assert lib.isotrack_tracker_new_for_spacing(*grid, *phys, model, ctypes.byref(tr)) == 0 and tr.value
+        lib.isotrack_tracker_free(tr)
+        assert lib.isotrack_tracker_new(*grid, model, ctypes.byref(tr)) == 2
+        assert b"splat reconstruction" in lib.isotrack_last_error_message()
+        bad = (f64(0.0), *phys[1:])
+        assert lib.isotrack_tracker_new_for_spacing(*grid, *bad, model, ctypes.byref(tr)) == 2
+        assert b"d must be positive" in lib.isotrack_last_error_message()
+    finally:
+        lib.isotrack_model_free(model)
