@@ -15,6 +15,7 @@ import socket
 import struct
 import threading
 import time
+from pathlib import Path
 
 import isotrack
 import numpy as np
@@ -524,3 +525,23 @@ def test_viewer_runs_every_scene_with_the_solver_it_is_given():
     assert sim.params.solver == "pbf"
     with pytest.raises(ValueError, match="unknown solver 'sph'"):
         server.create_app("dam_break", solver="sph")
+
+
+def test_a_surface_model_streams_frames_with_its_isolines_in_metres():
+    import asyncio
+
+    from isotrack.viewer import server
+
+    model = Path(__file__).parent / "model_corpus" / "good_surface.safetensors"
+    cat = server.Catalog("dam_break", model, None, 0.05)
+    loop = asyncio.new_event_loop()
+    try:
+        s = server.Session(cat, loop)
+        s._load_scene()
+        f = protocol.decode_frame(s._frame(0.0))
+    finally:
+        loop.close()
+    assert f.flags & protocol.FLAG_HAS_MODEL and f.learned_lines
+    assert math.isnan(f.rmse)  # s_i / d is not φ_i: no RMSE between them
+    d = s.sim.params.d
+    assert np.abs(f.values).max() <= 3.6 * d  # s_i / d shown in metres

@@ -268,7 +268,12 @@ class Session:
         learned: list[np.ndarray] = out.learned or []
         rmse = math.nan
         flags = 0
-        if phi_hat is not None:
+        if phi_hat is not None and self._tracker().method == "splat":
+            # A model of the surface distance predicts s_i / d, not φ_i: shown in metres, and
+            # no RMSE against φ_i (they are different quantities).
+            phi_hat = phi_hat * sim.params.d
+            flags |= protocol.FLAG_HAS_MODEL
+        elif phi_hat is not None:
             rmse = float(np.sqrt(np.mean((phi - phi_hat) ** 2))) if len(phi) else math.nan
             flags |= protocol.FLAG_HAS_MODEL
         if phi_hat is not None and self.color == "phi_hat":
