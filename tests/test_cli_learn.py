@@ -39,3 +39,30 @@ def test_train_rejects_bad_options(tmp_path):
     assert r.returncode != 0 and "positive integer" in r.stderr
     r = run_cli("train", "--data", tmp_path / "none.h5", "--out", tmp_path / "m.safetensors")
     assert r.returncode != 0 and "Traceback" not in r.stderr
+
+
+def test_the_surface_preset_from_dataset_to_evaluation(tmp_path, tiny_scene):
+    # The learned surface end to end through the CLI: the dataset of invariant features and
+    # s_i / d, a model that records them, its offset fitted with the splat, and an evaluation
+    # that scores it and its own baselines through the splat.
+    data = tmp_path / "data" / "train.h5"
+    r = run_cli("dataset", "--scenes", tiny_scene, "--frames", 6, "--out", data, "--preset", "surface",
+                "--quiet")
+    assert r.returncode == 0, r.stderr
+    model = tmp_path / "models" / "surface.safetensors"
+    r = run_cli("train", "--model", "proposed", "--data", data, "--out", model, "--epochs", 2,
+                "--device", "cpu", "--quiet")
+    assert r.returncode == 0, r.stderr
+    m = isotrack.load_model(model)
+    assert (m.target, m.feature_set, m.layers[0]) == ("surface_distance", "invariant", 10)
+    assert abs(m.offset_c) <= 3.0  # units of d, within the search bracket
+    r = run_cli("evaluate", "--models", tmp_path / "models", "--scenes", "dam_break", "--frames", 3,
+                "--out", tmp_path / "eval", "--quiet")
+    assert r.returncode == 0, r.stderr
+    import csv
+
+    with open(tmp_path / "eval" / "summary.csv") as fh:
+        rows = {r["model"]: r for r in csv.DictReader(fh)}
+    assert {"surface", "constant", "exact"} <= set(rows)
+    assert float(rows["exact"]["mean_dist_mean_d"]) < float(rows["constant"]["mean_dist_mean_d"])
+    assert float(rows["exact"]["rmse_mean_d"]) == 0.0

@@ -119,9 +119,11 @@ def cmd_train(args) -> int:
                            "(rebuild the dataset, or pass --no-offset)")
         with h5py.File(runs[0], "r") as f:
             d = float(f.attrs["d"])
-        c = fit_offset(runs[:1], model_predictor(args.model, args.out).predict, d)
+        pred = model_predictor(args.model, args.out)
+        c = fit_offset(runs[:1], pred.predict, d, target=pred.target)
         modelfile.set_offset(args.out, c)
-        print(f"offset c = {c / d:+.3f} d (fitted on training frames)")
+        c_d = c if pred.target == "surface_distance" else c / d  # the surface's offset is in d
+        print(f"offset c = {c_d:+.3f} d (fitted on training frames)")
     print(f"wrote {args.out} ({args.out.stat().st_size} bytes); "
           f"val loss ({summary['loss_kind']}) {summary.get('val_loss', float('nan')):.4g}")
     return 0

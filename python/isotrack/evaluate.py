@@ -293,16 +293,24 @@ def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_fr
         phis = {p.name: p.predict(f) for p in predictors}
         prev_truth, prev_learned = None, {}
         fl = {p.name: [] for p in predictors}
-        tr = Tracker(read_frame(f, 0).params, dx_factor=dx_factor) if n else None
+        trs = ({m: Tracker(read_frame(f, 0).params, dx_factor=dx_factor, method=m) for m in ("centroid", "splat")}
+               if n else {})
+        tr = trs.get("centroid")
 
         def truth(fr):
             t = tr.frame(fr, phi=False, fields=True)
             return t.truth_field, t.truth
 
         def learned(fr, p, k):
-            t = tr.frame(fr, phi=False, truth=False, fields=True, phi_hat=phis[p.name][k],
-                         offset_c=p.offset_c)
+            t = trs[method_of(p.target)].frame(fr, phi=False, truth=False, fields=True,
+                                               phi_hat=phis[p.name][k], offset_c=p.offset_c)
             return t.learned_field, t.learned
+
+        def error_d(fr, p, k):
+            """RMSE of the predictions against their own target, in units of d."""
+            if p.target == "surface_distance":
+                return rmse(surface_target(fr), phis[p.name][k])
+            return rmse(fr.phi, phis[p.name][k]) / d
 
         with progress_bar(f"evaluate {scene}", n, progress) as bar:
             for k in range(n):
@@ -311,9 +319,10 @@ def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_fr
                 for p in predictors:
                     lf, ll = learned(fr, p, k)
                     mean_d, haus = isoline_distance(ll, gl, d)
+                    err = error_d(fr, p, k)
                     rows[p.name].append({
-                        "frame": k, "time": fr.time, "rmse": rmse(fr.phi, phis[p.name][k]),
-                        "rmse_d": rmse(fr.phi, phis[p.name][k]) / d, "mean_dist_d": mean_d,
+                        "frame": k, "time": fr.time, "rmse": err * d,
+                        "rmse_d": err, "mean_dist_d": mean_d,
                         "hausdorff_d": haus, "iou": iou(lf, gt),
                     })
                     if prev_truth is not None:
@@ -480,7 +489,13 @@ def evaluate(models_dir, scenes, out, runs_dir=None, frames=600, progress=True,
                              "the models' dataset are gone (pass --train-runs, or --no-baselines)")
         with open_run(runs[0]) as f:
             d = float(f.attrs["d"])
-        preds += fit_baselines(runs, d)
+        targets = sorted({p.target for p in preds})
+        for target in targets:  # the baselines of each target the models predict
+            base = fit_baselines(runs, d, target=target)
+            if len(targets) > 1:
+                for b in base:
+                    b.name = f"{b.name}_{target}"
+            preds += base
     out.mkdir(parents=True, exist_ok=True)
     runs_dir = Path(runs_dir) if runs_dir else out / "runs"
     summaries = []
