@@ -167,26 +167,18 @@ def developed(n: int):
     return sim
 
 
-def fit_quick_model(path: Path, steps: int = 1500, frames: int = 60, seed: int = 0) -> Path:
-    """Fit the proposed 5-64-32-1 model for a few seconds on the ``train`` scene."""
+def _quick_fit(X: np.ndarray, y: np.ndarray, steps: int, seed: int):
+    """A proposed-arch net fitted by Adam for `steps` batches of 1024 on standardised rows;
+    returns it with the standardisation (feature mean, std, target mean, std)."""
     import torch
 
-    from . import Simulation
-    from .modelfile import save_model
-    from .models import build, model_tensors
+    from .models import build
 
-    sim = Simulation.from_scene("train", seed=seed)
-    X, y = [], []
-    for _ in range(frames):
-        X.append(sim.features())
-        y.append(sim.phi())
-        sim.step_frame()
-    X = np.concatenate(X).astype(np.float64)
-    y = np.concatenate(y)
+    X = X.astype(np.float64)
     mean, std = X.mean(0), X.std(0) + 1e-12
     tm, ts = float(y.mean()), float(y.std() + 1e-12)
     torch.manual_seed(seed)
-    model = build("proposed", 5)
+    model = build("proposed", X.shape[1])
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     Xt = torch.from_numpy(((X - mean) / std).astype(np.float32))
     yt = torch.from_numpy(((y - tm) / ts).astype(np.float32))[:, None]
@@ -197,6 +189,23 @@ def fit_quick_model(path: Path, steps: int = 1500, frames: int = 60, seed: int =
         loss = torch.nn.functional.mse_loss(model(Xt[idx]), yt[idx])
         loss.backward()
         opt.step()
+    return model, mean, std, tm, ts
+
+
+def fit_quick_model(path: Path, steps: int = 1500, frames: int = 60, seed: int = 0) -> Path:
+    """Fit the proposed 5-64-32-1 model for a few seconds on the ``train`` scene."""
+
+    from . import Simulation
+    from .modelfile import save_model
+    from .models import model_tensors
+
+    sim = Simulation.from_scene("train", seed=seed)
+    X, y = [], []
+    for _ in range(frames):
+        X.append(sim.features())
+        y.append(sim.phi())
+        sim.step_frame()
+    model, mean, std, tm, ts = _quick_fit(np.concatenate(X), np.concatenate(y), steps, seed)
     d = sim.params.d
     return save_model(
         path, "proposed", model_tensors(model), layers=[5, 64, 32, 1], activation="leaky_relu",
@@ -558,13 +567,12 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
 def fit_quick_surface_model(path: Path, steps: int = 1500, frames: int = 60, seed: int = 0) -> Path:
     """Fit a proposed-arch model of the surface distance (the ten invariant features → s_i / d)
     for a few seconds on the ``train`` scene (default physics), as :func:`fit_quick_model`."""
-    import torch
 
     import isotrack
 
     from . import Simulation, _core
     from .modelfile import save_model
-    from .models import build, model_tensors
+    from .models import model_tensors
 
     sim = Simulation.from_scene("train", seed=seed)
     p = sim.params
@@ -574,23 +582,8 @@ def fit_quick_surface_model(path: Path, steps: int = 1500, frames: int = 60, see
         pos = sim.positions.astype(np.float64)
         y.append(_core.surface_distance(pos, p.radius, p.r_zb, 0.25 * p.d, _core.SURFACE_CLIP * p.d) / p.d)
         sim.step_frame()
-    X = np.concatenate(X).astype(np.float64)
-    y = np.concatenate(y)
-    mean, std = X.mean(0), X.std(0) + 1e-12
-    tm, ts = float(y.mean()), float(y.std() + 1e-12)
-    k = X.shape[1]
-    torch.manual_seed(seed)
-    model = build("proposed", k)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    Xt = torch.from_numpy(((X - mean) / std).astype(np.float32))
-    yt = torch.from_numpy(((y - tm) / ts).astype(np.float32))[:, None]
-    gen = torch.Generator().manual_seed(seed)
-    for _ in range(steps):
-        idx = torch.randint(0, len(Xt), (1024,), generator=gen)
-        opt.zero_grad()
-        loss = torch.nn.functional.mse_loss(model(Xt[idx]), yt[idx])
-        loss.backward()
-        opt.step()
+    model, mean, std, tm, ts = _quick_fit(np.concatenate(X), np.concatenate(y), steps, seed)
+    k = len(mean)
     return save_model(
         path, "proposed", model_tensors(model), layers=[k, 64, 32, 1], activation="leaky_relu",
         negative_slope=0.01, features=list(isotrack.INVARIANT_FEATURES), feature_mean=mean, feature_std=std,

@@ -220,7 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_export_vtk)
 
-    p = sub.add_parser("dataset", help="build the per-particle dataset (x, y, p, rho, N -> phi)")
+    p = sub.add_parser("dataset", help="build the per-particle dataset (paper: x, y, p, rho, N -> phi; "
+                                          "surface: invariant features -> s/d)")
     p.add_argument("--scenes", type=str_list, default=["train"], help="training scenes")
     p.add_argument("--out", type=Path, required=True, help="output dataset .h5")
     p.add_argument("--frames", type=positive_int, default=None, help="frames per scene")

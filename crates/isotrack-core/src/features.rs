@@ -94,6 +94,17 @@ pub fn invariant_features(
     pressure: &[f32],
     fp: FeatureParams,
 ) -> Result<Vec<f32>> {
+    checked_features(positions, density, pressure, fp, None)
+}
+
+/// The checks every entry point makes, then the features of `which` (all when `None`).
+fn checked_features(
+    positions: &[[f64; 2]],
+    density: &[f32],
+    pressure: &[f32],
+    fp: FeatureParams,
+    which: Option<&[u32]>,
+) -> Result<Vec<f32>> {
     check_positions(positions)?;
     fp.validate()?;
     let n = positions.len();
@@ -107,8 +118,11 @@ pub fn invariant_features(
     if let Some(i) = density.iter().chain(pressure).position(|v| !v.is_finite()) {
         return Err(invalid(format!("density and pressure must be finite (value {i})")));
     }
+    if let Some(&i) = which.unwrap_or(&[]).iter().find(|&&i| i as usize >= n) {
+        return Err(invalid(format!("particle {i} is out of range ({n} particles)")));
+    }
     let index = PointIndex::new(positions, WIDE * fp.h);
-    Ok(features_with(&index, positions, density, pressure, fp, None))
+    Ok(features_with(&index, positions, density, pressure, fp, which))
 }
 
 /// The fluid neighbour count (self excluded, within `h`) of a particle deep in a full square
@@ -135,21 +149,7 @@ pub fn invariant_features_of(
     fp: FeatureParams,
     which: &[u32],
 ) -> Result<Vec<f32>> {
-    check_positions(positions)?;
-    fp.validate()?;
-    let n = positions.len();
-    if density.len() != n || pressure.len() != n {
-        return Err(invalid(format!(
-            "density ({}) and pressure ({}) need one value per particle ({n})",
-            density.len(),
-            pressure.len()
-        )));
-    }
-    if let Some(&i) = which.iter().find(|&&i| i as usize >= n) {
-        return Err(invalid(format!("particle {i} is out of range ({n} particles)")));
-    }
-    let index = PointIndex::new(positions, WIDE * fp.h);
-    Ok(features_with(&index, positions, density, pressure, fp, Some(which)))
+    checked_features(positions, density, pressure, fp, Some(which))
 }
 
 /// As [`invariant_features`] with an index built for radius `≥ WIDE · h`, for every particle
