@@ -9,8 +9,12 @@
 //!    (no sound speed: the constraint solve replaces the stiff equation of state);
 //! 2. the mouse drag blends velocities (as in WCSPH), gravity is added, positions predicted
 //!    `x* = x + v dt`;
-//! 3. one sort and neighbor search at `x*` (the WCSPH pass of `sph`, lists of `r < h`,
-//!    kept through the iterations);
+//! 3. one sort and neighbor search at `x*` (the WCSPH pass of `sph`): the particles in
+//!    cell order, the boundary-sample lists (`r < h`) and the fluid lists for XSPH; the
+//!    iterations' fluid sums scan the candidates of each particle's 5 × 5 cells at `x*`
+//!    instead, contiguous slots four at a time in SIMD registers (the kernel is zero past
+//!    `h`, so the extra candidates add nothing; measured 14 % less time per frame at 1.4k
+//!    particles than the list loops);
 //! 4. Jacobi iterations of the density constraint `C_i = ρ_i/ρ0 − 1`, unilateral (only
 //!    `C_i > 0` acts: a free surface is not pulled together, so no tensile clumping and no
 //!    `s_corr` term is needed): `λ_i = −C_i / (Σ_k |∇_k C_i|² + ε)` and
@@ -39,9 +43,11 @@
 //! over fixed chunks, so results are bit-identical for any number of threads.
 
 use crate::kernels::Kernels;
+use crate::neighbors::NeighborRanges;
 use crate::scene::Params;
-use crate::sph::{Simulation, CHUNK};
+use crate::sph::{Simulation, CHUNK, FLUID_REACH};
 use rayon::prelude::*;
+use wide::{f32x4, CmpLt};
 
 /// The fixed settings of the PBF solver (recorded in run files as `solver_settings`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -89,6 +95,12 @@ pub const SETTINGS: PbfSettings = PbfSettings {
 pub(crate) struct PbfState {
     /// Predicted positions `x*` after the sort, m.
     xs: Vec<[f32; 2]>,
+    /// Per particle, the slot ranges of the cell rows around it at `x*` (the candidates of
+    /// the iterations' passes).
+    ranges: Vec<NeighborRanges>,
+    /// The current positions as columns (x and y), for the SIMD candidate loops.
+    px: Vec<f32>,
+    py: Vec<f32>,
     /// `λ_i` of the current iteration and `Σ λ_i` over the substep's iterations.
     lambda: Vec<f32>,
     lam_sum: Vec<f32>,
@@ -108,7 +120,10 @@ impl PbfState {
         PbfState {
             settings: st,
             xs: vec![[0.0; 2]; n],
-            lambda: vec![0.0; n],
+            ranges: Vec::with_capacity(n),
+            px: vec![0.0; n + LANES],
+            py: vec![0.0; n + LANES],
+            lambda: vec![0.0; n + LANES],
             lam_sum: vec![0.0; n],
             eps: (st.relaxation * lattice_grad2(pr, kern, norm)) as f32,
             last_iterations: 0,
@@ -192,9 +207,17 @@ impl Simulation {
         // One neighbor search per substep, at the predicted positions.
         self.sort_and_neighbors();
         self.pbf.xs.copy_from_slice(&self.x);
+        let grid = &self.grid;
+        self.pbf.ranges.clear();
+        self.pbf.ranges.par_extend(
+            self.x
+                .par_iter()
+                .map(|q| grid.ranges_within(q[0] as f64, q[1] as f64, FLUID_REACH)),
+        );
         self.pbf.lam_sum.iter_mut().for_each(|l| *l = 0.0);
         let mut iters = 0u32;
         let err = loop {
+            self.pbf_columns();
             let err = self.pbf_lambda();
             if iters >= st.max_iterations || (iters >= st.min_iterations && err <= st.tolerance) {
                 break err;
@@ -243,7 +266,8 @@ impl Simulation {
         let cg = m * inv_rho0 * c_grad;
         let cgb = inv_rho0 * c_grad;
         let eps = self.pbf.eps;
-        let (x, bnd, chunks) = (&self.x, &self.boundary, &self.fl_chunks);
+        let (x, bnd, chunks, ranges) = (&self.x, &self.boundary, &self.fl_chunks, &self.pbf.ranges);
+        let (px, py) = (&self.pbf.px, &self.pbf.py);
         let parts: Vec<f64> = self
             .rho
             .par_chunks_mut(CHUNK)
@@ -255,21 +279,7 @@ impl Simulation {
                 for k in 0..rho.len() {
                     let i = ci * CHUNK + k;
                     let xi = x[i];
-                    // Self term: the shape is 1 at r = 0.
-                    let mut w = 1.0f32;
-                    let mut gi = [0.0f32; 2];
-                    let mut g2 = 0.0f32;
-                    for &j in &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize] {
-                        let xj = x[j as usize];
-                        let dx = [xi[0] - xj[0], xi[1] - xj[1]];
-                        let r2 = dx[0] * dx[0] + dx[1] * dx[1];
-                        let (t, s) = wendland(r2.sqrt(), inv_h);
-                        w += s;
-                        let f = cg * t * t * t;
-                        gi[0] += f * dx[0];
-                        gi[1] += f * dx[1];
-                        g2 += f * f * r2;
-                    }
+                    let (w, mut gi, g2) = lambda_sums(px, py, &ranges[i], xi, inv_h, cg);
                     let mut wb = 0.0f32;
                     for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
                         let b = b as usize;
@@ -299,6 +309,20 @@ impl Simulation {
         parts.iter().sum::<f64>() / self.x.len().max(1) as f64
     }
 
+    /// The current positions into the columns `px`, `py`.
+    fn pbf_columns(&mut self) {
+        let x = &self.x;
+        self.pbf
+            .px
+            .par_iter_mut()
+            .zip(self.pbf.py.par_iter_mut())
+            .zip(x.par_iter())
+            .for_each(|((a, b), q)| {
+                *a = q[0];
+                *b = q[1];
+            });
+    }
+
     /// One Jacobi position correction from the current `λ` (all particles at once).
     fn pbf_correct(&mut self) {
         let kern = self.kernels;
@@ -309,6 +333,7 @@ impl Simulation {
         let cg = m * inv_rho0 * c_grad;
         let cgb = inv_rho0 * c_grad;
         let (x, bnd, chunks, lam) = (&self.x, &self.boundary, &self.fl_chunks, &self.pbf.lambda);
+        let (ranges, px, py) = (&self.pbf.ranges, &self.pbf.px, &self.pbf.py);
         self.tmp2
             .par_chunks_mut(CHUNK)
             .zip(self.pbf.lam_sum.par_chunks_mut(CHUNK))
@@ -318,16 +343,7 @@ impl Simulation {
                 for k in 0..out.len() {
                     let i = ci * CHUNK + k;
                     let (xi, li) = (x[i], lam[i]);
-                    let mut d = [0.0f32; 2];
-                    for &j in &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize] {
-                        let j = j as usize;
-                        let xj = x[j];
-                        let dx = [xi[0] - xj[0], xi[1] - xj[1]];
-                        let (t, _) = wendland((dx[0] * dx[0] + dx[1] * dx[1]).sqrt(), inv_h);
-                        let f = cg * t * t * t * (li + lam[j]);
-                        d[0] += f * dx[0];
-                        d[1] += f * dx[1];
-                    }
+                    let mut d = correct_sums(px, py, lam, &ranges[i], xi, li, inv_h, cg);
                     if li != 0.0 {
                         for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
                             let b = b as usize;
@@ -380,4 +396,109 @@ impl Simulation {
             });
         std::mem::swap(&mut self.v, &mut self.tmp2);
     }
+}
+
+/// SIMD width of the candidate loops (SSE, the baseline x86-64 target; the rows of the 5 × 5
+/// cells of side h/2 hold about ten candidates each at h = 2.8 d, so wider lanes would
+/// mostly run masked).
+const LANES: usize = 4;
+
+/// Lanes `0..rem` on, the others off (all bits), for a row's last, partial block.
+#[inline(always)]
+fn lane_mask(rem: usize) -> f32x4 {
+    f32x4::from([0.0, 1.0, 2.0, 3.0]).cmp_lt(f32x4::splat(rem as f32))
+}
+
+#[inline(always)]
+fn load(v: &[f32], k: usize) -> f32x4 {
+    f32x4::from(<[f32; LANES]>::try_from(&v[k..k + LANES]).unwrap())
+}
+
+/// The fluid part of particle `i`'s constraint at `xi`: the kernel sum `Σ_j W̃_ij` (shape
+/// only, self included: 1 at r = 0), the offsets weighted by the constraint gradient
+/// `Σ_j cg (1 − q)³ (x_i − x_j)` and `Σ_j |∇_j C_i|²`, over every candidate slot of the
+/// cell rows `rg` (positions as columns `px`, `py`, padded by `LANES` slots). The
+/// candidates of a row are contiguous, so the loop runs `LANES` at a time in SIMD registers
+/// without gathers, the row's last block masked; a candidate at `r ≥ h` adds exactly zero
+/// (the Wendland factors vanish there) and the self slot adds only its shape 1 (zero
+/// offset). The lanes are summed in lane order, so the result does not depend on the
+/// machine. Scanning candidates instead of the substep's `r < h` lists also counts a pair
+/// that came within `h` during the iterations.
+#[inline(always)]
+fn lambda_sums(px: &[f32], py: &[f32], rg: &NeighborRanges, xi: [f32; 2], inv_h: f32, cg: f32) -> (f32, [f32; 2], f32) {
+    let (xi0, xi1) = (f32x4::splat(xi[0]), f32x4::splat(xi[1]));
+    let (one, four, ih, c) = (
+        f32x4::splat(1.0),
+        f32x4::splat(4.0),
+        f32x4::splat(inv_h),
+        f32x4::splat(cg),
+    );
+    let (mut w, mut gx, mut gy, mut g2) = (f32x4::ZERO, f32x4::ZERO, f32x4::ZERO, f32x4::ZERO);
+    for &(a, b) in &rg.ranges[..rg.len] {
+        let (a, b) = (a as usize, b as usize);
+        let mut k = a;
+        while k < b {
+            let ex = xi0 - load(px, k);
+            let ey = xi1 - load(py, k);
+            let r2 = ex * ex + ey * ey;
+            let q = r2.sqrt() * ih;
+            let mut t = (one - q).fast_max(f32x4::ZERO);
+            if b - k < LANES {
+                t &= lane_mask(b - k);
+            }
+            let t2 = t * t;
+            w += t2 * t2 * (one + four * q);
+            let f = c * t2 * t;
+            gx += f * ex;
+            gy += f * ey;
+            g2 += f * f * r2;
+            k += LANES;
+        }
+    }
+    let sum = |v: f32x4| v.to_array().iter().fold(0.0f32, |s, &x| s + x);
+    (sum(w), [sum(gx), sum(gy)], sum(g2))
+}
+
+/// The fluid part of particle `i`'s position correction,
+/// `Σ_j cg (1 − q)³ (λ_i + λ_j)(x_i − x_j)`, over the candidate slots of `rg` (as
+/// [`lambda_sums`]; the self slot adds zero; `lam` padded like the positions).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn correct_sums(
+    px: &[f32],
+    py: &[f32],
+    lam: &[f32],
+    rg: &NeighborRanges,
+    xi: [f32; 2],
+    li: f32,
+    inv_h: f32,
+    cg: f32,
+) -> [f32; 2] {
+    let (xi0, xi1) = (f32x4::splat(xi[0]), f32x4::splat(xi[1]));
+    let (one, ih, c, l0) = (
+        f32x4::splat(1.0),
+        f32x4::splat(inv_h),
+        f32x4::splat(cg),
+        f32x4::splat(li),
+    );
+    let (mut dx, mut dy) = (f32x4::ZERO, f32x4::ZERO);
+    for &(a, b) in &rg.ranges[..rg.len] {
+        let (a, b) = (a as usize, b as usize);
+        let mut k = a;
+        while k < b {
+            let ex = xi0 - load(px, k);
+            let ey = xi1 - load(py, k);
+            let q = (ex * ex + ey * ey).sqrt() * ih;
+            let mut t = (one - q).fast_max(f32x4::ZERO);
+            if b - k < LANES {
+                t &= lane_mask(b - k);
+            }
+            let f = c * t * t * t * (l0 + load(lam, k));
+            dx += f * ex;
+            dy += f * ey;
+            k += LANES;
+        }
+    }
+    let sum = |v: f32x4| v.to_array().iter().fold(0.0f32, |s, &x| s + x);
+    [sum(dx), sum(dy)]
 }

@@ -63,7 +63,7 @@ use rayon::prelude::*;
 /// thread count).
 pub(crate) const CHUNK: usize = 512;
 /// Cells per support radius of the fluid neighbor grid.
-const FLUID_REACH: usize = 2;
+pub(crate) const FLUID_REACH: usize = 2;
 /// CFL number: `dt ≤ CFL · h / (c + v_max)`.
 pub const CFL: f64 = 0.15;
 /// Velocity-blend time of a drag, s: particles reach the drag velocity in about this time.
@@ -132,7 +132,7 @@ pub struct Simulation {
     drags: Vec<DragPath>,
     live: Option<LiveDrag>,
     pub(crate) boundary: Boundary,
-    grid: CellGrid,
+    pub(crate) grid: CellGrid,
     // Cell-ordered state and per-step values.
     pub(crate) x: Vec<[f32; 2]>,
     pub(crate) v: Vec<[f32; 2]>,
