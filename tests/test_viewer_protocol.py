@@ -527,6 +527,23 @@ def test_viewer_runs_every_scene_with_the_solver_it_is_given():
         server.create_app("dam_break", solver="sph")
 
 
+def test_isotrack_view_runs_pbf_unless_told_otherwise():
+    # The viewer's default is the solver that keeps it real time (server.VIEWER_SOLVER);
+    # 'scene' hands each scene's own [physics] solver to the app (None).
+    from isotrack.cli import build_parser
+    from isotrack.viewer import measure, server
+
+    ap = build_parser()
+    for cmd in ("view", "view-measure"):
+        assert ap.parse_args([cmd]).solver == "pbf"
+        assert server.solver_arg(ap.parse_args([cmd, "--solver", "wcsph"]).solver) == "wcsph"
+        assert server.solver_arg(ap.parse_args([cmd, "--solver", "scene"]).solver) is None
+    assert measure.VIEWER_SOLVER == server.VIEWER_SOLVER == "pbf"
+    import inspect
+
+    assert inspect.signature(server.serve).parameters["solver"].default == "pbf"
+
+
 def test_a_surface_model_streams_frames_with_its_isolines_in_metres():
     import asyncio
 

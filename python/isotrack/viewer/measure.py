@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .server import BackgroundServer, create_app
+from .server import SOLVER_CHOICES, VIEWER_SOLVER, BackgroundServer, create_app, solver_arg
 
 CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu",
                  "--disable-background-networking", "--disable-component-update",
@@ -93,8 +93,9 @@ def register(subparsers) -> None:
     p.add_argument("--seconds", type=positive_float, default=8.0,
                    help="measuring window per resolution")
     p.add_argument("--warmup", type=positive_float, default=2.0, help="seconds before measuring")
-    p.add_argument("--solver", choices=["wcsph", "pbf"], default=None,
-                   help="time integrator (default: the scene's, WCSPH)")
+    p.add_argument("--solver", choices=SOLVER_CHOICES, default=VIEWER_SOLVER,
+                   help=f"time integrator (default {VIEWER_SOLVER}, as `isotrack view`; 'scene': "
+                        "the scene's own)")
     p.add_argument("--chromium", default="/usr/bin/chromium")
     p.set_defaults(func=measure)
 
@@ -110,7 +111,7 @@ def measure(args) -> int:
         try:
             for sp in spacings:
                 rows.append(measure_one(browser, args.scene, sp, model, args.seconds,
-                                        args.warmup, args.solver))
+                                        args.warmup, solver_arg(args.solver)))
                 r = rows[-1]
                 print(f"{r['scene']} N={r['n']}: page {r['fps']:.2f} FPS "
                       f"(received {r['receive_fps']:.2f}/s), {r['bytes_per_frame'] / 1024:.1f} kB"

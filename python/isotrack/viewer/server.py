@@ -35,6 +35,12 @@ MAX_SESSIONS = 8
 MAX_PENDING_COMMANDS = 64
 MAX_PENDING_TEXT = 64
 DEFAULT_SPEED = 1.0
+#: The solver `isotrack view` runs unless told otherwise: the one that keeps the page at its
+#: 60 frames/s at the paper's scale on a 2-core machine (measured with `isotrack view-measure`
+#: on the dam break, 1 440 particles: PBF 60.3–60.4 frames/s, the pacing cap; WCSPH 28).
+#: "scene" on the command line runs each scene's own `[physics] solver` instead.
+VIEWER_SOLVER = "pbf"
+SOLVER_CHOICES = ("pbf", "wcsph", "scene")
 log = logging.getLogger("isotrack.viewer")
 
 
@@ -602,8 +608,9 @@ class BackgroundServer:
 
 def serve(scene="pool_mouse", model=None, host: str = "127.0.0.1", port: int = 8765,
           models_dir=None, *, spacing: float | None = None, allowed_origins=None,
-          solver: str | None = None) -> None:
-    """Run the viewer with uvicorn until interrupted; prints the URL to open."""
+          solver: str | None = VIEWER_SOLVER) -> None:
+    """Run the viewer with uvicorn until interrupted; prints the URL to open. `solver`: "pbf"
+    (the default, VIEWER_SOLVER) or "wcsph" for every scene, None for each scene's own."""
     import uvicorn
 
     loopback = host in LOOPBACK_HOSTS
@@ -628,16 +635,22 @@ def register(subparsers) -> None:
                    help="directory of model files the page may choose from")
     p.add_argument("--spacing", type=positive_float, default=None,
                    help="particle spacing d in metres (overrides the scene's resolution)")
-    p.add_argument("--solver", choices=["wcsph", "pbf"], default=None,
-                   help="time integrator for every scene (default: each scene's, WCSPH)")
+    p.add_argument("--solver", choices=SOLVER_CHOICES, default=VIEWER_SOLVER,
+                   help=f"time integrator for every scene (default {VIEWER_SOLVER}: real time at the "
+                        "paper's scale; 'scene': each scene's own [physics] solver)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=positive_int, default=8765, help="port (default 8765)")
     p.set_defaults(func=_cmd_view)
+
+
+def solver_arg(choice: str) -> str | None:
+    """The `--solver` choice as `create_app` takes it ("scene" → None: each scene's own)."""
+    return None if choice == "scene" else choice
 
 
 def _cmd_view(args) -> int:
     if args.port > 65535:
         raise ValueError(f"port must be at most 65535, got {args.port}")
     serve(args.scene, args.model, host=args.host, port=args.port, models_dir=args.models_dir,
-          spacing=args.spacing, solver=args.solver)
+          spacing=args.spacing, solver=solver_arg(args.solver))
     return 0
