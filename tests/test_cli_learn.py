@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import isotrack
 import numpy as np
 from conftest import run_cli
@@ -54,7 +56,9 @@ def test_the_surface_preset_from_dataset_to_evaluation(tmp_path, tiny_scene):
                 "--device", "cpu", "--quiet")
     assert r.returncode == 0, r.stderr
     m = isotrack.load_model(model)
-    assert (m.target, m.feature_set, m.layers[0]) == ("surface_distance", "invariant", 10)
+    assert (m.target, m.feature_set, m.layers[0]) == ("surface_distance", "invariant", len(isotrack.INVARIANT_FEATURES))
+    training = json.loads(m.metadata["training"])
+    assert (training["schedule"], training["surface_weighted"]) == ("cosine", True)
     assert abs(m.offset_c) <= 3.0  # units of d, within the search bracket
     r = run_cli("evaluate", "--models", tmp_path / "models", "--scenes", "dam_break", "--frames", 3,
                 "--out", tmp_path / "eval", "--quiet")

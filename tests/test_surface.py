@@ -104,6 +104,23 @@ def test_surface_dataset_holds_invariant_features_and_the_distance_target(tmp_pa
     assert Xt.shape[1] == 2 and (yt >= -_core.SURFACE_CLIP - 1e-5).all() and (yt < 0).all()
     with pytest.raises(ValueError, match="unknown feature name"):
         load_split(tmp_path / "s.h5", ["x"])
+    # A dataset written before `top` and `bottom` joined the set (its first ten columns) is
+    # still read by its own names; a list out of the set's order is refused.
+    first = list(isotrack.INVARIANT_FEATURES[:10])
+    for name, names in (("old.h5", first), ("bad.h5", first[::-1])):
+        with h5py.File(tmp_path / "s.h5") as f, h5py.File(tmp_path / name, "w") as g:
+            for k in f:
+                f.copy(f[k], g, k)
+            for k, v in f.attrs.items():
+                g.attrs[k] = v
+            del g["features"]
+            g["features"] = f["features"][:, :10]
+            g.attrs["feature_names"] = json.dumps(names)
+    Xo, yo, _, _ = load_split(tmp_path / "old.h5", ["n", "grad"])
+    np.testing.assert_array_equal(Xo, Xt)
+    np.testing.assert_array_equal(yo, yt)
+    with pytest.raises(ValueError, match="not an ordered subset"):
+        load_split(tmp_path / "bad.h5")
 
 
 def test_surface_baselines_are_fitted_in_units_of_d(tmp_path):
@@ -117,3 +134,31 @@ def test_surface_baselines_are_fitted_in_units_of_d(tmp_path):
     assert const.target == exact.target == "surface_distance"
     assert -1.3 < const.value + const.offset_c < -0.4, (const.value, const.offset_c)
     assert abs(exact.offset_c) < 0.3, exact.offset_c
+
+
+def test_the_readme_section_states_the_summary_it_is_given(tmp_path):
+    # scripts/readme_surface.py writes the README's figures from a study summary: each one
+    # must come from the file (a change in the summary changes the text).
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "readme_surface", Path(__file__).parents[1] / "scripts" / "readme_surface.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rows = []
+    for sp in (0.014, 0.02):
+        for scene, k in (("a", 1.0), ("b", 2.0)):
+            rows += [{"spacing": sp, "scene": scene, "model": "constant", "mean_dist_mean_d": 0.4 * k, "iou_mean": 0.95},
+                     {"spacing": sp, "scene": scene, "model": "exact", "mean_dist_mean_d": 0.05 * k, "iou_mean": 0.99},
+                     {"spacing": sp, "scene": scene, "model": "surface#0", "mean_dist_mean_d": 0.1 * k, "iou_mean": 0.97},
+                     {"spacing": sp, "scene": scene, "model": "surface#1", "mean_dist_mean_d": 0.2 * k, "iou_mean": 0.96}]
+    summary = {"spacings": [0.014, 0.02], "rows": rows, "r2_validation": [0.9, 0.95],
+               "frames": {"scored_every": 4, "scored_of_first": 120},
+               "training": {"features": ["n", "top"], "epochs": 7, "lr": 0.001, "schedule": "cosine"}}
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    text = mod.section(tmp_path, "CMD")
+    # seeds 0.15 and 0.30 → mean 0.225 [0.150–0.300]; constant 0.6, exact 0.075.
+    assert "| 0.014 | 0.225 [0.150–0.300] | 0.600 | 0.075 |" in text
+    assert "2-64-32-1" in text and "7 epochs" in text and "2.7x closer than the best constant" in text
+    assert "0.925 [0.900–0.950]" in text and "3.0x short" in text

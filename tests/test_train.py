@@ -305,3 +305,30 @@ def test_no_validation_rows_and_progress_bar(tmp_path: Path) -> None:
 
 def _reject(name: str) -> None:
     raise AssertionError(f"non-standard JSON constant {name}")
+
+
+def test_schedules_and_the_surface_weighting(tmp_path: Path) -> None:
+    from isotrack.training.loop import COSINE_FLOOR, lr_at, surface_weights
+
+    # The cosine rate starts at lr, falls monotonically and never below the floor; the
+    # constant one stays.
+    rates = [lr_at("cosine", 1e-3, e, 40) for e in range(1, 41)]
+    assert rates[0] == pytest.approx(1e-3) and all(a >= b for a, b in zip(rates, rates[1:], strict=False))
+    assert min(rates) == pytest.approx(1e-3 * COSINE_FLOOR) and rates[20] < 0.6e-3
+    assert {lr_at("constant", 1e-3, e, 40) for e in (1, 20, 40)} == {1e-3}
+    # Rows at the surface weigh most, deep ones about 1.
+    w = surface_weights(torch.tensor([0.0, -0.5, -3.5]))
+    assert w[0] > w[1] > w[2] and float(w[2]) == pytest.approx(1.0, abs=0.01)
+    # A paper dataset trains at the constant rate, unweighted; weighting it is refused.
+    data = make_dataset(tmp_path, n=300)
+    seen = []
+    s = train("one_layer", data, tmp_path / "m.safetensors", epochs=2, batch_size=64, progress=False,
+              device="cpu", on_epoch=seen.append)
+    assert (s["schedule"], s["surface_weighted"]) == ("constant", False)
+    with pytest.raises(ValueError, match="surface dataset"):
+        train("one_layer", data, tmp_path / "x.safetensors", epochs=1, progress=False, surface_weighted=True)
+    with pytest.raises(ValueError, match="unknown schedule"):
+        train("one_layer", data, tmp_path / "x.safetensors", epochs=1, progress=False, schedule="step")
+    c = train("one_layer", data, tmp_path / "c.safetensors", epochs=2, batch_size=64, progress=False,
+              device="cpu", schedule="cosine")
+    assert c["schedule"] == "cosine" and c["val_loss"] != s["val_loss"]

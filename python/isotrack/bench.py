@@ -565,7 +565,7 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
 
 
 def fit_quick_surface_model(path: Path, steps: int = 1500, frames: int = 60, seed: int = 0) -> Path:
-    """Fit a proposed-arch model of the surface distance (the ten invariant features → s_i / d)
+    """Fit a proposed-arch model of the surface distance (the invariant features → s_i / d)
     for a few seconds on the ``train`` scene (default physics), as :func:`fit_quick_model`."""
 
     import isotrack

@@ -101,7 +101,7 @@ def cmd_train(args) -> int:
     from .evaluate import fit_offset, model_predictor
     from .train import train
 
-    summary = train(args.model, args.data, args.out, epochs=args.epochs, lr=args.lr,
+    summary = train(args.model, args.data, args.out, epochs=args.epochs, lr=args.lr, schedule=args.schedule,
                     batch_size=args.batch_size, patience=args.patience, features=args.features,
                     device=args.device, seed=args.seed, resume=args.resume,
                     hidden_size=args.hidden_size, max_samples=args.max_samples,
@@ -259,6 +259,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hidden-size", type=positive_int, default=1000, help="LSTM hidden size")
     p.add_argument("--max-samples", type=positive_int, default=None)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    p.add_argument("--schedule", choices=["constant", "cosine"], default=None,
+                   help="learning rate over the epochs (default by the dataset's preset: constant "
+                        "for paper, cosine for surface)")
     p.add_argument("--no-offset", action="store_true", help="skip fitting the offset c")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_train)

@@ -345,9 +345,12 @@ def _open_dataset(path: str | os.PathLike[str]) -> h5py.File:
         raise ValueError(f"dataset {path} lacks attribute 'feature_names'")
     names = json.loads(_attr_str(fh.attrs["feature_names"]))
     want = feature_names_of(_attr_str(fh.attrs.get("feature_set", "paper")))
-    if list(names) != list(want):
+    # Columns are read by the dataset's own names, so one written before a feature was added
+    # to its set (the invariant set's `top`, `bottom`) stays readable; any other list is not.
+    if not (names and len(set(names)) == len(names) and all(n in want for n in names)
+            and [n for n in want if n in names] == list(names)):
         fh.close()
-        raise ValueError(f"dataset {path}: feature_names {names} != {list(want)}")
+        raise ValueError(f"dataset {path}: feature_names {names} are not an ordered subset of {list(want)}")
     if fh["features"].shape[0] == 0:
         fh.close()
         raise ValueError(f"dataset {path} has zero samples")

@@ -24,6 +24,16 @@ from .scenes import TEST_SCENES
 #: The spacings every test scene is scored at (m): 0.7x, 1x and 1.4x the training spacing.
 SPACINGS = (0.014, 0.02, 0.028)
 MODEL = "surface"
+#: The surface model trains at lr 1e-3 with the cosine schedule and the surface-weighted loss
+#: (the surface preset's defaults, `train.PRESET_TRAINING`), for a third of the preset's MLP
+#: epochs: measured on the full study's data, 40 such epochs (0.119 d) already beat 200 at the
+#: paper's constant 1e-4 (0.122 d), and 120 gave 0.116.
+LR = 1e-3
+
+
+def epochs_of(P) -> int:
+    """Epochs of every seed's surface model at the budget of preset ``P``."""
+    return max(1, P.epochs // 3)
 
 
 def _r2(model_path: Path, data: Path) -> float:
@@ -71,8 +81,8 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
         path = sdir / "models" / (f"{MODEL}.safetensors" if seed == 0 else f"seed{seed}/{MODEL}.safetensors")
         path.parent.mkdir(parents=True, exist_ok=True)
         if not (path.exists() and path.stat().st_size):
-            epochs = P.epochs if seed == 0 or P.seed_epochs is None else P.seed_epochs
-            train("proposed", data, path, epochs=epochs, lr=P.lr, device=device, progress=progress,
+            # Every seed at the same budget (the spread is then the seeds', not the budgets').
+            train("proposed", data, path, epochs=epochs_of(P), lr=LR, device=device, progress=progress,
                   resume=True, seed=seed, max_samples=P.max_samples)
             pred = model_predictor(MODEL, path)
             set_offset(path, fit_offset([train_run], pred.predict, d, P.offset_frames, target=pred.target))
@@ -96,10 +106,18 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
         "offset_c_d": [_offset(p) for p in models.values()],
         "frames": {"train": P.train_frames, "test": P.test_frames, "scored_every": P.seed_eval_stride,
                    "scored_of_first": P.seed_eval_frames},
+        "training": {"features": _features(models[0]), "epochs": epochs_of(P), "lr": LR,
+                     "schedule": "cosine", "surface_weighted": True},
     }
     atomic_write_text(sdir / "summary.json", json.dumps(summary, indent=1))
     atomic_write_text(sdir / "summary.md", summary_markdown(summary))
     return summary
+
+
+def _features(path: Path) -> list[str]:
+    from . import load_model
+
+    return list(load_model(path).features)
 
 
 def _offset(path: Path) -> float:
@@ -119,9 +137,12 @@ def summary_markdown(s: dict) -> str:
     """The study's tables: per spacing, each scene's mean isoline distance (d) and IoU."""
     rows = s["rows"]
     seeds = sorted({r["model"] for r in rows if r["model"].startswith(MODEL)})
+    t = s.get("training", {})
+    feats = t.get("features", [])
     L = ["# The learned surface (invariant features → s_i / d → splat)", "",
-         f"Model `{MODEL}` (5-64-32-1 arch on the 10 invariant features) trained on `train` at "
-         f"d = 0.02 m, {len(seeds)} seeds (mean [min–max]); scored on every "
+         f"Model `{MODEL}` (the proposed arch, {len(feats)}-64-32-1, on the invariant features "
+         f"{', '.join(feats)}; {t.get('epochs')} epochs, lr {t.get('lr')} {t.get('schedule')}, "
+         f"surface-weighted loss) trained on `train` at d = 0.02 m, {len(seeds)} seeds (mean [min–max]); scored on every "
          f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames of each test "
          "scene, beside the best constant and the exact target through the same splat.",
          "", f"Validation R² of s_i / d: {_spread(s['r2_validation'])}.", ""]

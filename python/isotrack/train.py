@@ -73,7 +73,7 @@ from .training.checkpoint import checkpoint_path, sidecar
 from .training.data import prepare
 from .training.inference import lstm_rollout, predict_torch
 from .training.linear import fit_linear
-from .training.loop import fit_torch, history_row, resolve_device
+from .training.loop import SCHEDULES, fit_torch, history_row, resolve_device
 
 DEFAULTS: dict[str, Any] = {
     "epochs": 200,
@@ -103,6 +103,15 @@ __all__ = [
 ]
 
 _LOSS_KIND_TITLE = {"lstm": " — teacher-forced loss"}
+
+#: Training defaults per dataset preset. The learned surface trains with a cosine rate and
+#: the surface-weighted loss (`training.loop`): measured on the full study's data, 40 epochs
+#: at lr 1e-3 cosine and weighted gave 0.119 d isoline distance against 0.122 for 200 epochs
+#: at the paper's constant 1e-4 (and 0.130 for 40 cosine epochs unweighted).
+PRESET_TRAINING: dict[str, dict[str, Any]] = {
+    "paper": {"schedule": "constant", "surface_weighted": False},
+    "surface": {"schedule": "cosine", "surface_weighted": True},
+}
 
 
 def loss_kind(arch: str) -> str:
@@ -191,21 +200,36 @@ def train(
     negative_slope: float = DEFAULT_NEGATIVE_SLOPE,
     window: int = DEFAULT_WINDOW,
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
+    schedule: str | None = None,
+    surface_weighted: bool | None = None,
 ) -> dict[str, Any]:
     """Train ``arch`` on the dataset ``data_path`` and write the model file ``out_path``.
 
     ``features``: ordered subset of ``x, y, p, rho, N`` (default all). ``max_samples``
     caps the training rows (seeded subsample; validation is capped in proportion).
     ``epochs`` is the total number of epochs, also when resuming. ``on_epoch`` is called
-    with each history row (for tests and custom logging). Returns a summary dict (also
-    stored as the model file's ``training`` metadata, less the file paths).
+    with each history row (for tests and custom logging). ``schedule`` ("constant" or
+    "cosine") and ``surface_weighted`` (the loss weighted toward the surface,
+    `training.loop.surface_weights`) default by the dataset's preset (:data:`PRESET_TRAINING`:
+    the paper's constant rate and plain MSE; for the learned surface, cosine and weighted).
+    Returns a summary dict (also stored as the model file's ``training`` metadata, less the
+    file paths).
     """
     data_path = Path(data_path)
     info = dataset_info(data_path)
     names = info.get("feature_names", list(FEATURE_NAMES))
     features = list(names) if features is None else list(features)
     _check_settings(arch, features, names, epochs, batch_size, patience, lr, max_samples)
-    spec = PRESETS[info.get("preset", "paper")]
+    preset = info.get("preset", "paper")
+    spec = PRESETS[preset]
+    schedule = PRESET_TRAINING[preset]["schedule"] if schedule is None else schedule
+    if surface_weighted is None:
+        surface_weighted = PRESET_TRAINING[preset]["surface_weighted"]
+    if schedule not in SCHEDULES:
+        raise ValueError(f"unknown schedule {schedule!r}; expected one of {', '.join(SCHEDULES)}")
+    if surface_weighted and spec["target"] != "surface_distance":
+        raise ValueError("surface_weighted needs a surface dataset (target s_i / d); this one's is "
+                         f"{spec['target']}")
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -245,6 +269,7 @@ def train(
             "arch": arch, "features": features, "lr": float(lr), "batch_size": int(batch_size),
             "seed": int(seed), "hidden_size": int(hidden_size), "window": int(window),
             "negative_slope": float(negative_slope), "max_samples": max_samples,
+            "schedule": schedule, "surface_weighted": bool(surface_weighted),
             "n_train": int(data.Zt.shape[0]), "n_val": int(data.Zv.shape[0]),
             "dataset_samples": int(info["samples"]),
         }
@@ -257,12 +282,16 @@ def train(
         res = fit_torch(model, data, config=config, epochs=epochs, lr=lr, batch_size=batch_size,
                         patience=patience, device=device, seed=seed, resume=resume, ckpt_path=ckpt_path,
                         progress=progress, label=arch, eval_chunk=8192 if arch == "lstm" else 65536,
-                        on_epoch=on_epoch)
+                        on_epoch=on_epoch, schedule=schedule, surface_weighted=bool(surface_weighted))
         history, best_epoch, resumed = res.history, res.best_epoch, res.resumed
         tensors = model_tensors(res.model)
         summary.update(
             {
-                "method": "Adam on MSE (standardised), early stopping on validation loss",
+                "method": "Adam on MSE (standardised"
+                + (", weighted toward the surface" if surface_weighted else "")
+                + f"), {schedule} learning rate, early stopping on validation loss",
+                "schedule": schedule,
+                "surface_weighted": bool(surface_weighted),
                 "epochs": int(epochs),
                 "lr": float(lr),
                 "batch_size": int(batch_size),

@@ -10,6 +10,13 @@
 //! - `lam1 ≥ lam2`: eigenvalues of the `W`-weighted covariance of the offsets `x_j − x_i`,
 //!   in `d²`; `aniso = lam2 / lam1` (0 without neighbours);
 //! - `grad`: `|Σ_j d² ∇W_ij| · d`, the colour-field gradient;
+//! - `top` and `bottom`: how far the fluid reaches outward and inward of the particle along
+//!   its outward normal `n̂ = −∇c/|∇c|` (the colour gradient of a kernel of support `1.6 h`),
+//!   over the neighbours within `1.6 h`: `max_j (x_j − x_i)·n̂ / d` and `−min_j (x_j − x_i)·n̂ / d` (0 without
+//!   neighbours; blending into the farthest neighbour's distance where the gradient is too
+//!   weak to give a direction, `|∇c| d³ < 0.02`). A particle about `top` below a flat
+//!   surface sees it directly; measured on the learned-surface study's frames (design.md §12),
+//!   the two cut the isoline distance of a quick fit by a fifth (0.151 → 0.121 d);
 //! - `rho = ρ_i / ρ0` and `p = p_i / (k ρ0)`: the solver's own density and pressure, which see
 //!   the walls (boundary samples) where the fluid-only sums above do not — the one local,
 //!   domain-independent sign of a wall.
@@ -24,9 +31,13 @@ use rayon::prelude::*;
 use std::f64::consts::PI;
 
 /// The invariant feature names, in their canonical order.
-pub const INVARIANT_FEATURES: [&str; 10] = [
-    "n", "n_wide", "wsum", "offset", "lam1", "lam2", "aniso", "grad", "rho", "p",
+pub const INVARIANT_FEATURES: [&str; 12] = [
+    "n", "n_wide", "wsum", "offset", "lam1", "lam2", "aniso", "grad", "rho", "p", "top", "bottom",
 ];
+
+/// Below this colour gradient (`|∇c| d³`, wide kernel) `top` and `bottom` blend into the
+/// farthest neighbour's distance (see `features_with`).
+pub const REACH_GRAD: f64 = 0.02;
 
 /// The wider count's radius, in units of `h`.
 pub const WIDE: f64 = 1.6;
@@ -168,70 +179,107 @@ pub(crate) fn features_with(
     let wide = WIDE * h;
     let rows = which.map_or(positions.len(), <[u32]>::len);
     let mut out = vec![0f32; rows * width];
-    out.par_chunks_mut(width).enumerate().for_each(|(r, row)| {
-        let i = which.map_or(r, |w| w[r] as usize);
-        let q = positions[i];
-        let (mut cnt, mut cnt_wide) = (0u32, 0u32);
-        let mut wsum = wendland(0.0, h);
-        let (mut w_nb, mut cx, mut cy) = (0.0, 0.0, 0.0);
-        let (mut cxx, mut cxy, mut cyy) = (0.0, 0.0, 0.0);
-        let (mut gx, mut gy) = (0.0, 0.0);
-        index.for_each_within(q, wide, |j, d2| {
-            if j == i {
-                return;
+    // Per thread: the offsets of the wide neighbours, for the projections onto the normal
+    // (known only once the colour gradient is summed).
+    out.par_chunks_mut(width)
+        .enumerate()
+        .for_each_init(Vec::new, |offsets: &mut Vec<[f64; 2]>, (r, row)| {
+            let i = which.map_or(r, |w| w[r] as usize);
+            offsets.clear();
+            let q = positions[i];
+            let (mut cnt, mut cnt_wide) = (0u32, 0u32);
+            let mut wsum = wendland(0.0, h);
+            let (mut w_nb, mut cx, mut cy) = (0.0, 0.0, 0.0);
+            let (mut cxx, mut cxy, mut cyy) = (0.0, 0.0, 0.0);
+            let (mut gx, mut gy) = (0.0, 0.0);
+            // The colour gradient of the wide kernel (support 1.6 h), for the normal of `top`.
+            let (mut nx, mut ny) = (0.0, 0.0);
+            index.for_each_within(q, wide, |j, d2| {
+                if j == i {
+                    return;
+                }
+                cnt_wide += 1;
+                let (rx, ry) = (positions[j][0] - q[0], positions[j][1] - q[1]);
+                offsets.push([rx, ry]);
+                let r = d2.sqrt();
+                if r > 0.0 {
+                    let g = wendland_dr(r, wide) / r;
+                    nx += g * rx;
+                    ny += g * ry;
+                }
+                if r >= h {
+                    return;
+                }
+                cnt += 1;
+                let w = wendland(r, h);
+                wsum += w;
+                w_nb += w;
+                cx += w * rx;
+                cy += w * ry;
+                cxx += w * rx * rx;
+                cxy += w * rx * ry;
+                cyy += w * ry * ry;
+                if r > 0.0 {
+                    let g = wendland_dr(r, h) / r;
+                    gx += g * rx;
+                    gy += g * ry;
+                }
+            });
+            let (offset, lam1, lam2) = if w_nb > 0.0 {
+                let (mx, my) = (cx / w_nb, cy / w_nb);
+                let (a, b, c) = (cxx / w_nb, cxy / w_nb, cyy / w_nb);
+                let tr = 0.5 * (a + c);
+                let disc = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+                (
+                    (mx * mx + my * my).sqrt() / d,
+                    (tr + disc) / (d * d),
+                    (tr - disc).max(0.0) / (d * d),
+                )
+            } else {
+                (0.0, 0.0, 0.0)
+            };
+            let aniso = if lam1 > 0.0 { lam2 / lam1 } else { 0.0 };
+            let grad = (gx * gx + gy * gy).sqrt() * d * d * d;
+            // Σ W'(r)(x_j − x_i)/r is −∇c: it points out of the fluid. Where it is weak its
+            // direction is noise (rounding, in a symmetric neighbourhood), so the reaches blend
+            // into the direction-free farthest neighbour's distance below |∇c| d³ = REACH_GRAD
+            // (measured on a dam-break frame at d = 0.02: median 0.29 at the surface, 0.07 at
+            // 1.5–2.5 d deep, 0.011 at 2.5–3.4 d, 0.003 deeper).
+            let gn = (nx * nx + ny * ny).sqrt();
+            let far = offsets
+                .iter()
+                .map(|o| o[0] * o[0] + o[1] * o[1])
+                .fold(0.0, f64::max)
+                .sqrt();
+            let (mut top, mut bottom) = (0.0f64, 0.0f64);
+            if gn > 0.0 {
+                let nrm = [nx / gn, ny / gn];
+                for o in offsets.iter() {
+                    let t = o[0] * nrm[0] + o[1] * nrm[1];
+                    top = top.max(t);
+                    bottom = bottom.max(-t);
+                }
             }
-            cnt_wide += 1;
-            let r = d2.sqrt();
-            if r >= h {
-                return;
-            }
-            cnt += 1;
-            let w = wendland(r, h);
-            let (rx, ry) = (positions[j][0] - q[0], positions[j][1] - q[1]);
-            wsum += w;
-            w_nb += w;
-            cx += w * rx;
-            cy += w * ry;
-            cxx += w * rx * rx;
-            cxy += w * rx * ry;
-            cyy += w * ry * ry;
-            if r > 0.0 {
-                let g = wendland_dr(r, h) / r;
-                gx += g * rx;
-                gy += g * ry;
+            let alpha = (gn * d * d * d / REACH_GRAD).min(1.0);
+            let (top, bottom) = (far + alpha * (top - far), far + alpha * (bottom - far));
+            let vals = [
+                cnt as f64,
+                cnt_wide as f64,
+                wsum * norm,
+                offset,
+                lam1,
+                lam2,
+                aniso,
+                grad,
+                density[i] as f64 / rho0,
+                pressure[i] as f64 / (k * rho0),
+                top / d,
+                bottom / d,
+            ];
+            for (o, v) in row.iter_mut().zip(vals) {
+                *o = v as f32;
             }
         });
-        let (offset, lam1, lam2) = if w_nb > 0.0 {
-            let (mx, my) = (cx / w_nb, cy / w_nb);
-            let (a, b, c) = (cxx / w_nb, cxy / w_nb, cyy / w_nb);
-            let tr = 0.5 * (a + c);
-            let disc = (0.25 * (a - c) * (a - c) + b * b).sqrt();
-            (
-                (mx * mx + my * my).sqrt() / d,
-                (tr + disc) / (d * d),
-                (tr - disc).max(0.0) / (d * d),
-            )
-        } else {
-            (0.0, 0.0, 0.0)
-        };
-        let aniso = if lam1 > 0.0 { lam2 / lam1 } else { 0.0 };
-        let grad = (gx * gx + gy * gy).sqrt() * d * d * d;
-        let vals = [
-            cnt as f64,
-            cnt_wide as f64,
-            wsum * norm,
-            offset,
-            lam1,
-            lam2,
-            aniso,
-            grad,
-            density[i] as f64 / rho0,
-            pressure[i] as f64 / (k * rho0),
-        ];
-        for (o, v) in row.iter_mut().zip(vals) {
-            *o = v as f32;
-        }
-    });
     out
 }
 
@@ -261,7 +309,8 @@ mod tests {
         let d = 0.02;
         let pts = lattice(30, 30, d, [0.0, 0.0]);
         let f = feats(&pts, d);
-        let row = |i: usize, j: usize| &f[(j * 30 + i) * 10..(j * 30 + i + 1) * 10];
+        let w = INVARIANT_FEATURES.len();
+        let row = |i: usize, j: usize| &f[(j * 30 + i) * w..(j * 30 + i + 1) * w];
         let bulk = row(15, 15);
         assert!((bulk[2] - 1.0).abs() < 1e-5, "wsum in the bulk {}", bulk[2]);
         assert!(
@@ -272,6 +321,27 @@ mod tests {
         assert!(top[2] > 0.55 && top[2] < 0.85, "wsum at a flat surface {}", top[2]);
         assert!(top[3] > 0.4 && top[7] > 0.3 && top[6] < 0.8, "{top:?}");
         assert!(top[0] < bulk[0] && top[1] < bulk[1]);
+        // The top row sees no fluid outward of it and 1.6 h of it inward; a particle three
+        // rows down sees the surface three spacings up.
+        // (1.6 h = 4.48 d: four rows.)
+        assert!(top[10].abs() < 1e-4 && (top[11] - 4.0).abs() < 1e-4, "{top:?}");
+        let below = row(15, 28);
+        assert!(
+            (below[10] - 1.0).abs() < 1e-4 && (below[11] - 4.0).abs() < 1e-4,
+            "{below:?}"
+        );
+        // Deeper, the reach outward grows (and blends into the bulk's as the gradient fades).
+        let tops: Vec<f32> = (22..30).rev().map(|j| row(15, j)[10]).collect();
+        assert!(
+            tops.windows(2).all(|w| w[0] <= w[1]) && tops[3] > tops[2] + 1.0,
+            "{tops:?}"
+        );
+        // In the bulk the normal is undefined: both reaches are the farthest neighbour's
+        // distance, √(4² + 2²) d.
+        assert!(
+            (bulk[10] - 20f32.sqrt()).abs() < 1e-4 && bulk[10] == bulk[11],
+            "{bulk:?}"
+        );
     }
 
     #[test]
@@ -300,7 +370,8 @@ mod tests {
         let which = [7u32, 0, 90, 179];
         let sub = invariant_features_of(&pts, &rho, &p, fp, &which).unwrap();
         for (r, &i) in which.iter().enumerate() {
-            assert_eq!(&sub[r * 10..(r + 1) * 10], &all[i as usize * 10..(i as usize + 1) * 10]);
+            let w = INVARIANT_FEATURES.len();
+            assert_eq!(&sub[r * w..(r + 1) * w], &all[i as usize * w..(i as usize + 1) * w]);
         }
         assert!(invariant_features_of(&pts, &rho, &p, fp, &[n as u32]).is_err());
         assert_eq!(lattice_count(d, 2.8 * d), 20);

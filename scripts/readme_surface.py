@@ -1,0 +1,93 @@
+"""Write the README's learned-surface section from a surface study's summary.json.
+
+    python scripts/readme_surface.py docs/results/full/surface README.md "COMMAND"
+
+COMMAND is the command line quoted in the section (the one that produced the summary). Every
+figure in the section comes from the summary; none is typed in.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HEADING = "## The learned surface (issue 17, in progress)"
+
+
+def section(src: Path, cmd: str) -> str:
+    s = json.loads((src / "summary.json").read_text())
+    rows = s["rows"]
+    t = s.get("training", {})
+    feats = t.get("features", [])
+
+    def mean(model, metric, sp):
+        return np.mean([r[metric] for r in rows if r["spacing"] == sp and r["model"] == model])
+
+    def per_seed(metric, sp):
+        by: dict[str, list[float]] = {}
+        for r in rows:
+            if r["spacing"] == sp and r["model"].startswith("surface#"):
+                by.setdefault(r["model"], []).append(r[metric])
+        return [float(np.mean(v)) for v in by.values()]
+
+    def spread(metric, sp):
+        m = per_seed(metric, sp)
+        return f"{np.mean(m):.3f} [{min(m):.3f}–{max(m):.3f}]"
+
+    seeds = len({r["model"] for r in rows if r["model"].startswith("surface#")})
+    L = [HEADING, "",
+         f"`{cmd}` — the new pipeline: {len(feats)} translation- and scale-invariant neighbourhood "
+         f"features → a {len(feats)}-64-32-1 network ({t.get('epochs')} epochs, lr {t.get('lr')} "
+         f"{t.get('schedule')}, loss weighted toward the surface) → each particle's signed distance "
+         "to the surface s_i / d → the splat (a union of discs) → isolines; trained on `train` at "
+         "d = 0.02 m, scored on every test scene at three spacings beside the best constant and the "
+         f"exact target through the same splat ({seeds} seeds, mean [min–max]; every "
+         f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames). "
+         "This is the surface step of `isotrack reproduce`, run on its own; it runs the default "
+         "physics (Wendland kernels, WCSPH). Details: [design.md §12](docs/design.md), the tables per scene in "
+         f"[{src.as_posix()}/summary.md]({src.as_posix()}/summary.md).", "",
+         "| d (m) | isoline distance (d): model | constant | exact | IoU: model | constant | exact |",
+         "|---|---|---|---|---|---|---|"]
+    for sp in s["spacings"]:
+        L.append(f"| {sp:g} | {spread('mean_dist_mean_d', sp)} | {mean('constant', 'mean_dist_mean_d', sp):.3f} | "
+                 f"{mean('exact', 'mean_dist_mean_d', sp):.3f} | {spread('iou_mean', sp)} | "
+                 f"{mean('constant', 'iou_mean', sp):.4f} | {mean('exact', 'iou_mean', sp):.4f} |")
+    r2 = s["r2_validation"]
+    sps = s["spacings"]
+    dm = np.mean([np.mean(per_seed("mean_dist_mean_d", sp)) for sp in sps])
+    dc = np.mean([mean("constant", "mean_dist_mean_d", sp) for sp in sps])
+    de = np.mean([mean("exact", "mean_dist_mean_d", sp) for sp in sps])
+    verdict = (f"**Learning beats the constant here: the model's isolines are {dm:.3f} d from the truth on "
+               f"average over the three spacings, {dc / dm:.1f}x closer than the best constant ({dc:.3f} d)"
+               if dm < dc else
+               f"**Learning does not beat the constant: the model's isolines are {dm:.3f} d from the truth, "
+               f"the best constant's {dc:.3f} d")
+    L += ["", f"Validation R² of s_i / d (the particles without a full neighbourhood, the only ones the "
+          f"tracker asks the model about): {np.mean(r2):.3f} [{min(r2):.3f}–{max(r2):.3f}]. " + verdict
+          + f"; the exact target through the same splat gives {de:.3f} d, so the model is "
+          f"{dm / de:.1f}x short of what the pipeline allows.** The issue's targets (≤ 0.10 d, IoU ≥ "
+          "0.98, 2x the constant, R² ≥ 0.9) are not all met yet.", ""]
+    return "\n".join(L) + "\n"
+
+
+def main(argv: list[str]) -> int:
+    src, readme, cmd = Path(argv[0]), Path(argv[1]), argv[2]
+    block = section(src, cmd)
+    text = readme.read_text()
+    start = text.find(HEADING)
+    if start >= 0:
+        end = text.find("\n## ", start + 5)
+        text = text[:start] + block + text[end + 1:]
+    else:
+        i = text.find("## Interactive viewer")
+        text = text[:i] + block + "\n" + text[i:]
+    readme.write_text(text)
+    print(block)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
