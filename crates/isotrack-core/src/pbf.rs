@@ -414,26 +414,25 @@ fn load(v: &[f32], k: usize) -> f32x4 {
     f32x4::from(<[f32; LANES]>::try_from(&v[k..k + LANES]).unwrap())
 }
 
-/// The fluid part of particle `i`'s constraint at `xi`: the kernel sum `Σ_j W̃_ij` (shape
-/// only, self included: 1 at r = 0), the offsets weighted by the constraint gradient
-/// `Σ_j cg (1 − q)³ (x_i − x_j)` and `Σ_j |∇_j C_i|²`, over every candidate slot of the
-/// cell rows `rg` (positions as columns `px`, `py`, padded by `LANES` slots). The
-/// candidates of a row are contiguous, so the loop runs `LANES` at a time in SIMD registers
-/// without gathers, the row's last block masked; a candidate at `r ≥ h` adds exactly zero
-/// (the Wendland factors vanish there) and the self slot adds only its shape 1 (zero
-/// offset). The lanes are summed in lane order, so the result does not depend on the
-/// machine. Scanning candidates instead of the substep's `r < h` lists also counts a pair
-/// that came within `h` during the iterations.
+/// Calls `f(k, ex, ey, r2, q, t)` for each block of `LANES` candidate slots `k..k + LANES` of
+/// the cell rows `rg` (positions as columns `px`, `py`, padded by `LANES` slots): the offsets
+/// `x_i − x_j`, `r²`, `q = r/h` and the Wendland factor `t = (1 − q)₊`, zero in the lanes past
+/// a row's end.
 #[inline(always)]
-fn lambda_sums(px: &[f32], py: &[f32], rg: &NeighborRanges, xi: [f32; 2], inv_h: f32, cg: f32) -> (f32, [f32; 2], f32) {
-    let (xi0, xi1) = (f32x4::splat(xi[0]), f32x4::splat(xi[1]));
-    let (one, four, ih, c) = (
+fn for_each_block(
+    px: &[f32],
+    py: &[f32],
+    rg: &NeighborRanges,
+    xi: [f32; 2],
+    inv_h: f32,
+    mut f: impl FnMut(usize, f32x4, f32x4, f32x4, f32x4, f32x4),
+) {
+    let (xi0, xi1, one, ih) = (
+        f32x4::splat(xi[0]),
+        f32x4::splat(xi[1]),
         f32x4::splat(1.0),
-        f32x4::splat(4.0),
         f32x4::splat(inv_h),
-        f32x4::splat(cg),
     );
-    let (mut w, mut gx, mut gy, mut g2) = (f32x4::ZERO, f32x4::ZERO, f32x4::ZERO, f32x4::ZERO);
     for &(a, b) in &rg.ranges[..rg.len] {
         let (a, b) = (a as usize, b as usize);
         let mut k = a;
@@ -446,17 +445,40 @@ fn lambda_sums(px: &[f32], py: &[f32], rg: &NeighborRanges, xi: [f32; 2], inv_h:
             if b - k < LANES {
                 t &= lane_mask(b - k);
             }
-            let t2 = t * t;
-            w += t2 * t2 * (one + four * q);
-            let f = c * t2 * t;
-            gx += f * ex;
-            gy += f * ey;
-            g2 += f * f * r2;
+            f(k, ex, ey, r2, q, t);
             k += LANES;
         }
     }
-    let sum = |v: f32x4| v.to_array().iter().fold(0.0f32, |s, &x| s + x);
-    (sum(w), [sum(gx), sum(gy)], sum(g2))
+}
+
+/// The lanes of `v` summed in lane order.
+#[inline(always)]
+fn lane_sum(v: f32x4) -> f32 {
+    v.to_array().iter().fold(0.0f32, |s, &x| s + x)
+}
+
+/// The fluid part of particle `i`'s constraint at `xi`: the kernel sum `Σ_j W̃_ij` (shape
+/// only, self included: 1 at r = 0), the offsets weighted by the constraint gradient
+/// `Σ_j cg (1 − q)³ (x_i − x_j)` and `Σ_j |∇_j C_i|²`, over every candidate slot of the
+/// cell rows `rg` ([`for_each_block`]). The candidates of a row are contiguous, so the loop
+/// runs `LANES` at a time in SIMD registers without gathers; a candidate at `r ≥ h` adds
+/// exactly zero (the Wendland factors vanish there) and the self slot adds only its shape 1
+/// (zero offset). The lanes are summed in lane order, so the result does not depend on the
+/// machine. Scanning candidates instead of the substep's `r < h` lists also counts a pair
+/// that came within `h` during the iterations.
+#[inline(always)]
+fn lambda_sums(px: &[f32], py: &[f32], rg: &NeighborRanges, xi: [f32; 2], inv_h: f32, cg: f32) -> (f32, [f32; 2], f32) {
+    let (one, four, c) = (f32x4::splat(1.0), f32x4::splat(4.0), f32x4::splat(cg));
+    let (mut w, mut gx, mut gy, mut g2) = (f32x4::ZERO, f32x4::ZERO, f32x4::ZERO, f32x4::ZERO);
+    for_each_block(px, py, rg, xi, inv_h, |_, ex, ey, r2, q, t| {
+        let t2 = t * t;
+        w += t2 * t2 * (one + four * q);
+        let f = c * t2 * t;
+        gx += f * ex;
+        gy += f * ey;
+        g2 += f * f * r2;
+    });
+    (lane_sum(w), [lane_sum(gx), lane_sum(gy)], lane_sum(g2))
 }
 
 /// The fluid part of particle `i`'s position correction,
@@ -474,31 +496,12 @@ fn correct_sums(
     inv_h: f32,
     cg: f32,
 ) -> [f32; 2] {
-    let (xi0, xi1) = (f32x4::splat(xi[0]), f32x4::splat(xi[1]));
-    let (one, ih, c, l0) = (
-        f32x4::splat(1.0),
-        f32x4::splat(inv_h),
-        f32x4::splat(cg),
-        f32x4::splat(li),
-    );
+    let (c, l0) = (f32x4::splat(cg), f32x4::splat(li));
     let (mut dx, mut dy) = (f32x4::ZERO, f32x4::ZERO);
-    for &(a, b) in &rg.ranges[..rg.len] {
-        let (a, b) = (a as usize, b as usize);
-        let mut k = a;
-        while k < b {
-            let ex = xi0 - load(px, k);
-            let ey = xi1 - load(py, k);
-            let q = (ex * ex + ey * ey).sqrt() * ih;
-            let mut t = (one - q).fast_max(f32x4::ZERO);
-            if b - k < LANES {
-                t &= lane_mask(b - k);
-            }
-            let f = c * t * t * t * (l0 + load(lam, k));
-            dx += f * ex;
-            dy += f * ey;
-            k += LANES;
-        }
-    }
-    let sum = |v: f32x4| v.to_array().iter().fold(0.0f32, |s, &x| s + x);
-    [sum(dx), sum(dy)]
+    for_each_block(px, py, rg, xi, inv_h, |k, ex, ey, _, _, t| {
+        let f = c * t * t * t * (l0 + load(lam, k));
+        dx += f * ex;
+        dy += f * ey;
+    });
+    [lane_sum(dx), lane_sum(dy)]
 }
