@@ -193,7 +193,8 @@ INVARIANT_FEATURES = tuple(_core.INVARIANT_FEATURES)
 def neighborhood_features(positions, density, pressure, params: Params, names=INVARIANT_FEATURES) -> np.ndarray:
     """The invariant neighbourhood features (design.md §12) of a frame, (N, len(names))
     float32 in `names` order: neighbour counts, kernel sum, centroid offset, covariance
-    eigenvalues and anisotropy, colour gradient (lengths in d), ρ/ρ0 and p/(kρ0)."""
+    eigenvalues and anisotropy, colour gradient (lengths in d), ρ/ρ0 and p/(kρ0), and the
+    fluid's reach outward and inward along the normal (`top`, `bottom`, in d)."""
     pos = positions_array(positions)
     unknown = [n for n in names if n not in INVARIANT_FEATURES]
     if unknown:

@@ -137,7 +137,7 @@ pub fn surface_distance<'py>(
     Ok(out.into_pyarray(py))
 }
 
-/// The invariant features (N, 10) float32 of a frame (`isotrack_core::features`).
+/// The invariant features (N, len(INVARIANT_FEATURES)) float32 of a frame (`isotrack_core::features`).
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 pub fn invariant_features<'py>(
