@@ -149,6 +149,7 @@ pub struct Simulation {
     order: Vec<u32>,
     pub(crate) tmp2: Vec<[f32; 2]>,
     tmp_id: Vec<u32>,
+    tmp_active: Vec<u8>,
     // Neighbor lists, per chunk of CHUNK particles (reused, so no per-step allocation).
     pub(crate) fl_chunks: Vec<ChunkLists>,
     // Snapshots by id.
@@ -263,6 +264,7 @@ impl Simulation {
             order: Vec::with_capacity(n),
             tmp2: vec![[0.0; 2]; n],
             tmp_id: vec![0; n],
+            tmp_active: vec![0; n],
             fl_chunks: vec![ChunkLists::default(); n.div_ceil(CHUNK)],
             x_by_id: x,
             v_by_id: v,
@@ -465,7 +467,7 @@ impl Simulation {
                 }
             }
         }
-        // Permute x, v, id into cell order.
+        // Permute x, v, id (and the drag flags) into cell order.
         let order = &self.order;
         permute(&self.x, order, &mut self.tmp2);
         std::mem::swap(&mut self.x, &mut self.tmp2);
@@ -473,6 +475,9 @@ impl Simulation {
         std::mem::swap(&mut self.v, &mut self.tmp2);
         permute(&self.id, order, &mut self.tmp_id);
         std::mem::swap(&mut self.id, &mut self.tmp_id);
+        // The drag flags of this step (set before the sort) go with their particles.
+        permute(&self.active, order, &mut self.tmp_active);
+        std::mem::swap(&mut self.active, &mut self.tmp_active);
         // One match per pass: the loops are monomorphised per kernel, no branch per pair.
         match self.params.kernel {
             Kernel::Wendland => self.densities::<WendlandForm>(),

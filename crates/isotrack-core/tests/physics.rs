@@ -225,3 +225,31 @@ fn dam_break_front_follows_martin_and_moyce() {
         );
     }
 }
+
+/// The particles a frame reports as pushed by the mouse (`active_by_id`) are the ones under
+/// the cursor, for both solvers: the flags follow their particles through the cell sort.
+#[test]
+fn the_dragged_particles_are_the_ones_under_the_cursor() {
+    for solver in ["", "[physics]\nsolver = \"pbf\"\n"] {
+        let text = tank(0.02, 0.3).replace("[domain]", &format!("{solver}[domain]"));
+        let scene = Scene::parse(&text, None).unwrap();
+        let mut sim = Simulation::new(&scene, 0).unwrap();
+        let (c, rad) = ([0.3, 0.15], 0.06);
+        sim.set_drag(c, rad).unwrap();
+        for _ in 0..3 {
+            sim.step_frame().unwrap();
+        }
+        let (mut flagged, mut wrong) = (0, 0);
+        for (x, &a) in sim.x_by_id.iter().zip(&sim.active_by_id) {
+            let r = ((x[0] as f64 - c[0]).powi(2) + (x[1] as f64 - c[1]).powi(2)).sqrt();
+            // The flags are those of the frame's last step, before its position update: a
+            // margin of a tenth of the radius covers that motion.
+            if (a == 1 && r > 1.1 * rad) || (a == 0 && r < 0.9 * rad) {
+                wrong += 1;
+            }
+            flagged += a as usize;
+        }
+        assert!(flagged > 10, "{solver:?}: {flagged} particles flagged");
+        assert_eq!(wrong, 0, "{solver:?}: {wrong} of {flagged} flags on the wrong particles");
+    }
+}
