@@ -250,6 +250,9 @@ fn the_dragged_particles_are_the_ones_under_the_cursor() {
             flagged += a as usize;
         }
         assert!(flagged > 10, "{solver:?}: {flagged} particles flagged");
-        assert_eq!(wrong, 0, "{solver:?}: {wrong} of {flagged} flags on the wrong particles");
+        assert_eq!(
+            wrong, 0,
+            "{solver:?}: {wrong} of {flagged} flags on the wrong particles"
+        );
     }
 }
