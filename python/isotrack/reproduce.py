@@ -643,7 +643,7 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
     surface = out / "surface" / "summary.md"
     if surface.exists():
         body = surface.read_text().split("\n", 1)[1]  # its own title becomes a section
-        md += ["## The learned surface (the new default pipeline, design.md §12)", "",
+        md += ["## The learned surface (the new pipeline, design.md §12; not yet the default)", "",
                "Claim (issue 17): from invariant neighbourhood features a network predicts each "
                "particle's distance to the surface, and the union of discs it implies draws the "
                "surface — closer than the best constant, at any spacing.", body.strip(), ""]
