@@ -347,8 +347,7 @@ def _open_dataset(path: str | os.PathLike[str]) -> h5py.File:
     want = feature_names_of(_attr_str(fh.attrs.get("feature_set", "paper")))
     # Columns are read by the dataset's own names, so one written before a feature was added
     # to its set (the invariant set's `top`, `bottom`) stays readable; any other list is not.
-    if not (names and len(set(names)) == len(names) and all(n in want for n in names)
-            and [n for n in want if n in names] == list(names)):
+    if not (names and [n for n in want if n in names] == list(names)):
         fh.close()
         raise ValueError(f"dataset {path}: feature_names {names} are not an ordered subset of {list(want)}")
     if fh["features"].shape[0] == 0:

@@ -24,10 +24,9 @@ from .scenes import TEST_SCENES
 #: The spacings every test scene is scored at (m): 0.7x, 1x and 1.4x the training spacing.
 SPACINGS = (0.014, 0.02, 0.028)
 MODEL = "surface"
-#: The surface model trains at lr 1e-3 with the cosine schedule and the surface-weighted loss
-#: (the surface preset's defaults, `train.PRESET_TRAINING`), for a third of the preset's MLP
-#: epochs: measured on the full study's data, 40 such epochs (0.119 d) already beat 200 at the
-#: paper's constant 1e-4 (0.122 d), and 120 gave 0.116.
+#: The surface model trains at lr 1e-3 with the surface preset's schedule and loss
+#: (`train.PRESET_TRAINING`) for a third of the preset's MLP epochs: on the full study's data
+#: 40 such epochs (0.119 d) beat 200 at the paper's constant 1e-4 (0.122 d).
 LR = 1e-3
 
 
@@ -106,18 +105,20 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
         "offset_c_d": [_offset(p) for p in models.values()],
         "frames": {"train": P.train_frames, "test": P.test_frames, "scored_every": P.seed_eval_stride,
                    "scored_of_first": P.seed_eval_frames},
-        "training": {"features": _features(models[0]), "epochs": epochs_of(P), "lr": LR,
-                     "schedule": "cosine", "surface_weighted": True},
+        "training": _training(models[0]),
     }
     atomic_write_text(sdir / "summary.json", json.dumps(summary, indent=1))
     atomic_write_text(sdir / "summary.md", summary_markdown(summary))
     return summary
 
 
-def _features(path: Path) -> list[str]:
+def _training(path: Path) -> dict:
+    """What the summary states of how the model was trained: from its own file."""
     from . import load_model
 
-    return list(load_model(path).features)
+    m = load_model(path)
+    t = json.loads(m.metadata.get("training", "{}"))
+    return {"features": list(m.features), **{k: t.get(k) for k in ("epochs", "lr", "schedule", "surface_weighted")}}
 
 
 def _offset(path: Path) -> float:
@@ -142,7 +143,7 @@ def summary_markdown(s: dict) -> str:
     L = ["# The learned surface (invariant features → s_i / d → splat)", "",
          f"Model `{MODEL}` (the proposed arch, {len(feats)}-64-32-1, on the invariant features "
          f"{', '.join(feats)}; {t.get('epochs')} epochs, lr {t.get('lr')} {t.get('schedule')}, "
-         f"surface-weighted loss) trained on `train` at d = 0.02 m, {len(seeds)} seeds (mean [min–max]); scored on every "
+         f"{'surface-weighted' if t.get('surface_weighted') else 'plain'} loss) trained on `train` at d = 0.02 m, {len(seeds)} seeds (mean [min–max]); scored on every "
          f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames of each test "
          "scene, beside the best constant and the exact target through the same splat.",
          "", f"Validation R² of s_i / d: {_spread(s['r2_validation'])}.", ""]

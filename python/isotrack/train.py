@@ -104,10 +104,9 @@ __all__ = [
 
 _LOSS_KIND_TITLE = {"lstm": " — teacher-forced loss"}
 
-#: Training defaults per dataset preset. The learned surface trains with a cosine rate and
-#: the surface-weighted loss (`training.loop`): measured on the full study's data, 40 epochs
-#: at lr 1e-3 cosine and weighted gave 0.119 d isoline distance against 0.122 for 200 epochs
-#: at the paper's constant 1e-4 (and 0.130 for 40 cosine epochs unweighted).
+#: Training defaults per dataset preset: the paper's constant rate and plain MSE; for the
+#: learned surface a cosine rate and the surface-weighted loss (`training.loop`, which gives
+#: the measurements behind them).
 PRESET_TRAINING: dict[str, dict[str, Any]] = {
     "paper": {"schedule": "constant", "surface_weighted": False},
     "surface": {"schedule": "cosine", "surface_weighted": True},

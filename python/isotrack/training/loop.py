@@ -94,9 +94,8 @@ def fit_torch(model: nn.Module, data: Prepared, *, config: dict[str, Any], epoch
     """Train ``model`` (already seeded and built) on ``data``; ``config`` identifies the run
     in its checkpoint, so a resume with other settings is refused. ``surface_weighted``
     weighs the training loss by :func:`surface_weights` of the (destandardised) target; the
-    validation loss stays the plain MSE, comparable across runs."""
-    if schedule not in SCHEDULES:
-        raise ValueError(f"unknown schedule {schedule!r}; expected one of {SCHEDULES}")
+    validation loss stays the plain MSE, comparable across runs. ``schedule`` is one of
+    :data:`SCHEDULES` (checked by `train`)."""
     dev = resolve_device(device)
     model.to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
