@@ -234,3 +234,24 @@ def test_a_swallowed_sigterm_is_raised_again_at_the_next_unit_of_work():
         with pytest.raises(KeyboardInterrupt, match="signal 15"):
             check_interrupt()
     check_interrupt()  # cleared on the way out
+
+
+def test_a_signal_swallowed_by_a_finaliser_is_silent_and_raised_again(capfd):
+    # A SIGTERM landing in a __del__ (or a weakref callback) has its KeyboardInterrupt
+    # swallowed by Python; it must print no traceback and still stop the next check.
+    import os
+
+    from isotrack.atomic import check_interrupt, stop_on_signals
+
+    class Finaliser:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):  # the handler runs between bytecodes, here
+                pass
+
+    with stop_on_signals():
+        f = Finaliser()
+        del f
+        with pytest.raises(KeyboardInterrupt):
+            check_interrupt()
+    assert "Exception ignored" not in capfd.readouterr().err

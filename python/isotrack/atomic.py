@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -69,11 +70,19 @@ def stop_on_signals() -> Iterator[None]:
         _PENDING.append(signum)
         raise KeyboardInterrupt(f"signal {signum}")
 
+    def unraisable(u):
+        # That swallowed exception is ours and is raised again by `check_interrupt`: printing
+        # its traceback ("Exception ignored in ...") would only alarm the user.
+        if not (_PENDING and isinstance(u.exc_value, KeyboardInterrupt)):
+            old_hook(u)
+
     old = signal.signal(signal.SIGTERM, handler)
+    old_hook, sys.unraisablehook = sys.unraisablehook, unraisable
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
+        sys.unraisablehook = old_hook
         _PENDING.clear()
 
 
