@@ -595,12 +595,15 @@ def fit_quick_surface_model(path: Path, steps: int = 1500, frames: int = 60, see
 
 def bench_surface(model_path: Path, sizes, repeats: int) -> list[dict]:
     """The learned surface's isolines of a frame through the tracker (invariant features of
-    the particles without a full neighbourhood + inference + splat + marching squares)
-    against the Zhu–Bridson full-grid isolines at the same dx, and how far the model's
-    isolines lie from those of the exact target."""
+    the particles without a full neighbourhood + inference + the splat and marching squares
+    on the band's tiles) against the Zhu–Bridson isolines at the same dx, on the full grid and
+    in the narrow band with its neighbour gate; how far the model's isolines lie from the
+    truth and from those of the exact target; and whether the band's tiles give the same
+    isolines as the whole splat field (the gate's exactness)."""
     import isotrack
 
     from . import _core
+    from .narrowband import narrowband_isolines, surface_gate
 
     model = isotrack.load_model(model_path)
     rows = []
@@ -614,21 +617,32 @@ def bench_surface(model_path: Path, sizes, repeats: int) -> list[dict]:
         out = tr.frame(sim, phi=False, truth=False)
         s = _core.surface_distance(pos, p.radius, p.r_zb, 0.25 * p.d, _core.SURFACE_CLIP * p.d) / p.d
         exact = tr.frame(sim, phi=False, truth=False, phi_hat=s, offset_c=0.0).learned
-        stage = {k: [] for k in ("index", "features", "inference", "reconstruct", "learned_contour")}
+        stage = {k: [] for k in ("index", "features", "inference", "reconstruct")}
 
         def learned():
             t = tr.frame(sim, phi=False, truth=False).times
             for k in stage:
                 stage[k].append(t[k])
 
+        N = np.array(sim.neighbors)
+
+        def zb_narrowband():
+            near = surface_gate("neighbors", neighbors=N)
+            return narrowband_isolines(pos, near, p.r_zb, origin, dx, shape, radius=p.radius)
+
+        whole = tr.frame(sim, phi=False, truth=False, fields=True)
+        whole_lines = isotrack.isolines(whole.learned_field, origin, dx)
         row = {"n": len(pos), "nodes": shape[0] * shape[1],
                "learned_s": timeit(learned, repeats),
                "zb_full_s": timeit(lambda: tr.frame(sim, phi=False, learned=False), repeats),
+               "zb_narrowband_s": timeit(zb_narrowband, repeats),
+               "band_vs_whole_field_hausdorff_d": isoline_distance(out.learned, whole_lines, p.d)[1],
                "deep_frac": float(np.mean(np.asarray(sim.neighbors) >= 18)),
                "model_mean_dist_d": isoline_distance(out.learned, truth, p.d)[0],
                "exact_mean_dist_d": isoline_distance(exact, truth, p.d)[0]}
         row.update({f"{k}_s": float(np.median(v)) for k, v in stage.items() if v})
         row["learned_vs_zb_full"] = row["learned_s"] / row["zb_full_s"]
+        row["learned_vs_zb_narrowband"] = row["learned_s"] / row["zb_narrowband_s"]
         rows.append(row)
     return rows
 
@@ -774,11 +788,8 @@ def targets(res: dict) -> list[dict]:
     if sf:
         add(f"learned-surface isolines (features + predict + splat + contour) <= 0.5x ZB full grid at "
             f"{sf['n']} particles", sf["learned_vs_zb_full"], "<= 0.5", sf["learned_vs_zb_full"] <= 0.5)
-        nbs = _at(res["narrowband"], sf["n"])
-        if nbs and abs(nbs["n"] - sf["n"]) < 0.2 * sf["n"]:
-            best = min(g["narrowband_s"] + g["gate_s"] for g in nbs["gates"].values() if g["hausdorff_d"] <= 0.05)
-            add(f"learned-surface isolines <= ZB narrow band incl. its gate at {sf['n']} particles (ratio)",
-                sf["learned_s"] / best, "<= 1", sf["learned_s"] <= best)
+        add(f"learned-surface isolines <= ZB narrow band incl. its neighbour gate at {sf['n']} particles "
+            "(ratio, side by side)", sf["learned_vs_zb_narrowband"], "<= 1", sf["learned_vs_zb_narrowband"] <= 1)
     fr = _at(res["frame"], 1500)
     if fr:
         add(f"learned isolines of one displayed frame (ms), {fr['n']} particles",
@@ -883,14 +894,17 @@ def markdown(res: dict) -> str:
                      f"{g['speedup_vs_full']:.1f} | {g['speedup_with_gate']:.1f} | "
                      f"{g['hausdorff_d']:.3g} |")
     if res.get("surface"):
-        L += ["", "| Learned surface isolines (tracker, d/2) | N | index | features | predict | splat | "
-              "contour | learned total | ZB full isolines | learned / ZB | deep (skipped) | "
-              "distance to truth (d): model, exact s |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        L += ["", "| Learned surface isolines (tracker, d/2) | N | index | features | predict | "
+              "splat + contour (band tiles) | learned total | ZB full isolines | ZB narrow band + gate | "
+              "learned / ZB full | learned / ZB band | band vs whole splat field (Hausdorff, d) | "
+              "deep (skipped) | distance to truth (d): model, exact s |", "|---" * 14 + "|"]
         L += [f"| | {r['n']} | {_fmt(r.get('index_s'), 'ms')} | {_fmt(r.get('features_s'), 'ms')} | "
               f"{_fmt(r.get('inference_s'), 'ms')} | {_fmt(r.get('reconstruct_s'), 'ms')} | "
-              f"{_fmt(r.get('learned_contour_s'), 'ms')} | {_fmt(r['learned_s'], 'ms')} | "
-              f"{_fmt(r['zb_full_s'], 'ms')} | {r['learned_vs_zb_full']:.2f} | {r['deep_frac']:.1%} | "
-              f"{r['model_mean_dist_d']:.3f}, {r['exact_mean_dist_d']:.3f} |" for r in res["surface"]]
+              f"{_fmt(r['learned_s'], 'ms')} | {_fmt(r['zb_full_s'], 'ms')} | "
+              f"{_fmt(r['zb_narrowband_s'], 'ms')} | {r['learned_vs_zb_full']:.2f} | "
+              f"{r['learned_vs_zb_narrowband']:.2f} | {r['band_vs_whole_field_hausdorff_d']:.3g} | "
+              f"{r['deep_frac']:.1%} | {r['model_mean_dist_d']:.3f}, {r['exact_mean_dist_d']:.3f} |"
+              for r in res["surface"]]
     ml = res["model_load"]
     L += ["", "| Model load → first prediction | proposed (native) | LSTM h=1000 (torch) | "
           "ONNX Runtime |", "|---|---|---|---|",

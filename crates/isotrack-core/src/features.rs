@@ -66,32 +66,57 @@ impl FeatureParams {
     }
 }
 
-fn wendland(r: f64, h: f64) -> f64 {
-    let q = r / h;
-    if q >= 1.0 {
-        return 0.0;
-    }
-    let a = 7.0 / (PI * h * h);
-    a * (1.0 - q).powi(4) * (1.0 + 4.0 * q)
+/// The Wendland C2 kernel of support `h` (2D), its constants computed once: the features'
+/// sums run over some 60 neighbours of each particle, and divisions were most of their cost.
+#[derive(Clone, Copy)]
+struct Wendland {
+    inv_h: f64,
+    /// `7 / (π h²)`.
+    a: f64,
+    /// `−20 a / h²`: `W'(r) / r = g (1 − q)³`.
+    g: f64,
 }
 
-/// dW/dr of [`wendland`].
-fn wendland_dr(r: f64, h: f64) -> f64 {
-    let q = r / h;
-    if q >= 1.0 {
-        return 0.0;
+impl Wendland {
+    fn new(h: f64) -> Self {
+        let a = 7.0 / (PI * h * h);
+        Wendland {
+            inv_h: 1.0 / h,
+            a,
+            g: -20.0 * a / (h * h),
+        }
     }
-    let a = 7.0 / (PI * h * h);
-    -20.0 * a * q * (1.0 - q).powi(3) / h
+
+    #[inline(always)]
+    fn w(&self, r: f64) -> f64 {
+        let q = r * self.inv_h;
+        if q >= 1.0 {
+            return 0.0;
+        }
+        let t = 1.0 - q;
+        self.a * (t * t) * (t * t) * (1.0 + 4.0 * q)
+    }
+
+    /// `W'(r) / r` (finite at `r = 0`, where the offsets it multiplies vanish).
+    #[inline(always)]
+    fn dw_over_r(&self, r: f64) -> f64 {
+        let q = r * self.inv_h;
+        if q >= 1.0 {
+            return 0.0;
+        }
+        let t = 1.0 - q;
+        self.g * t * t * t
+    }
 }
 
 /// `Σ W` over a full square lattice of spacing `d` around one of its points.
 fn lattice_wsum(d: f64, h: f64) -> f64 {
     let n = (h / d).ceil() as i64 + 1;
+    let kernel = Wendland::new(h);
     let mut s = 0.0;
     for j in -n..=n {
         for i in -n..=n {
-            s += wendland(((i * i + j * j) as f64).sqrt() * d, h);
+            s += kernel.w(((i * i + j * j) as f64).sqrt() * d);
         }
     }
     s
@@ -126,13 +151,27 @@ fn checked_features(
             pressure.len()
         )));
     }
-    if let Some(i) = density.iter().chain(pressure).position(|v| !v.is_finite()) {
-        return Err(invalid(format!("density and pressure must be finite (value {i})")));
-    }
     if let Some(&i) = which.unwrap_or(&[]).iter().find(|&&i| i as usize >= n) {
         return Err(invalid(format!("particle {i} is out of range ({n} particles)")));
     }
-    let index = PointIndex::new(positions, WIDE * fp.h);
+    // Only the particles whose features are computed have their density and pressure read.
+    let bad = |i: usize| !(density[i].is_finite() && pressure[i].is_finite());
+    let first_bad = match which {
+        Some(w) => w.iter().map(|&i| i as usize).find(|&i| bad(i)),
+        None => (0..n).find(|&i| bad(i)),
+    };
+    if let Some(i) = first_bad {
+        return Err(invalid(format!(
+            "density and pressure must be finite (particle {i}: {}, {})",
+            density[i], pressure[i]
+        )));
+    }
+    // Cells of half the radius (fewer candidates per query); for some particles, only their
+    // neighbourhoods are indexed (the same sums, in the same order, as on the whole index).
+    let index = match which {
+        Some(w) => PointIndex::around(positions, WIDE * fp.h, 2, w),
+        None => PointIndex::with_reach(positions, WIDE * fp.h, 2),
+    };
     Ok(features_with(&index, positions, density, pressure, fp, which))
 }
 
@@ -177,6 +216,7 @@ pub(crate) fn features_with(
     let FeatureParams { d, h, rho0, k } = fp;
     let norm = 1.0 / lattice_wsum(d, h);
     let wide = WIDE * h;
+    let (kernel, kernel_wide) = (Wendland::new(h), Wendland::new(wide));
     let rows = which.map_or(positions.len(), <[u32]>::len);
     let mut out = vec![0f32; rows * width];
     // Per thread: the offsets of the wide neighbours, for the projections onto the normal
@@ -188,7 +228,7 @@ pub(crate) fn features_with(
             offsets.clear();
             let q = positions[i];
             let (mut cnt, mut cnt_wide) = (0u32, 0u32);
-            let mut wsum = wendland(0.0, h);
+            let mut wsum = kernel.w(0.0);
             let (mut w_nb, mut cx, mut cy) = (0.0, 0.0, 0.0);
             let (mut cxx, mut cxy, mut cyy) = (0.0, 0.0, 0.0);
             let (mut gx, mut gy) = (0.0, 0.0);
@@ -202,16 +242,14 @@ pub(crate) fn features_with(
                 let (rx, ry) = (positions[j][0] - q[0], positions[j][1] - q[1]);
                 offsets.push([rx, ry]);
                 let r = d2.sqrt();
-                if r > 0.0 {
-                    let g = wendland_dr(r, wide) / r;
-                    nx += g * rx;
-                    ny += g * ry;
-                }
+                let g = kernel_wide.dw_over_r(r);
+                nx += g * rx;
+                ny += g * ry;
                 if r >= h {
                     return;
                 }
                 cnt += 1;
-                let w = wendland(r, h);
+                let w = kernel.w(r);
                 wsum += w;
                 w_nb += w;
                 cx += w * rx;
@@ -219,11 +257,9 @@ pub(crate) fn features_with(
                 cxx += w * rx * rx;
                 cxy += w * rx * ry;
                 cyy += w * ry * ry;
-                if r > 0.0 {
-                    let g = wendland_dr(r, h) / r;
-                    gx += g * rx;
-                    gy += g * ry;
-                }
+                let g = kernel.dw_over_r(r);
+                gx += g * rx;
+                gy += g * ry;
             });
             let (offset, lam1, lam2) = if w_nb > 0.0 {
                 let (mx, my) = (cx / w_nb, cy / w_nb);

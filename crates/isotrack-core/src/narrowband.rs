@@ -234,7 +234,7 @@ pub fn narrowband_isolines(
         return Err(invalid("level must be finite"));
     }
     let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
-    let (ntx, nty) = ((nx.max(2) - 1).div_ceil(TILE), (ny.max(2) - 1).div_ceil(TILE));
+    let (ntx, nty) = tile_counts(nx.max(2), ny.max(2));
     let empty = |gated| BandIsolines {
         lines: Vec::new(),
         tiles: 0,
@@ -339,50 +339,111 @@ pub fn narrowband_isolines(
         .collect();
 
     // Each tile: exact nodes, then marching squares on its cells with whole-grid edge ids.
-    type Piece = (Vec<(u64, u64)>, Vec<(u64, [f64; 2])>, usize);
-    let pieces: Vec<Piece> = tiles
+    let pieces: Vec<(Piece, usize)> = tiles
         .par_iter()
         .map_init(RowScratch::default, |scratch, &(tj, ti)| {
-            let (j0, i0) = (tj * TILE, ti * TILE);
-            let (j1, i1) = ((j0 + TILE).min(ny - 1), (i0 + TILE).min(nx - 1));
-            let w = i1 - i0 + 1;
-            let mut vals = vec![0.0f64; (j1 - j0 + 1) * w];
-            for (r, row) in vals.chunks_mut(w).enumerate() {
-                centroid_row_span(&index, &sorted_value, &grid, j0 + r, i0, i1 + 1, r_big, scratch, row);
+            let t = TileNodes::of(tj, ti, nx, ny);
+            let mut vals = vec![0.0f64; t.len()];
+            for (r, row) in vals.chunks_mut(t.width()).enumerate() {
+                centroid_row_span(
+                    &index,
+                    &sorted_value,
+                    &grid,
+                    t.j0 + r,
+                    t.i0,
+                    t.i1 + 1,
+                    r_big,
+                    scratch,
+                    row,
+                );
             }
-            let mut segs = Vec::new();
-            let mut points = Vec::new();
-            let node = |j: usize, i: usize| vals[(j - j0) * w + (i - i0)];
-            for r in 0..j1 - j0 {
-                let (r0, r1) = (&vals[r * w..(r + 1) * w], &vals[(r + 1) * w..(r + 2) * w]);
-                cell_row_segments(r0, r1, j0 + r, i0, nx, ny, level, |a, b| segs.push((a, b)));
-            }
-            for &(a, b) in &segs {
-                for e in [a, b] {
-                    let ((ja, ia), (jb, ib)) = edge_nodes(e, nx, ny);
-                    let p = interpolate(node(ja, ia), node(jb, ib), grid.node(ja, ia), grid.node(jb, ib), level);
-                    points.push((e, p));
-                }
-            }
-            (segs, points, vals.len())
+            let n = vals.len();
+            (tile_piece(&vals, t, &grid, level), n)
         })
         .collect();
-    let mut segments = Vec::new();
-    let mut at: FxHashMap<u64, [f64; 2]> = FxHashMap::default();
-    let mut nodes = 0;
-    for (segs, points, n) in pieces {
-        segments.extend(segs);
-        at.extend(points);
-        nodes += n;
-    }
+    let nodes = pieces.iter().map(|(_, n)| n).sum();
     Ok(BandIsolines {
-        lines: link(&segments, |e| at[&e]),
+        lines: link_pieces(pieces.into_iter().map(|(p, _)| p)),
         tiles: tiles.len(),
         tiles_total: ntx * nty,
         nodes,
         gated,
         indexed: pts.len(),
     })
+}
+
+/// The nodes of tile `(tj, ti)` (of `TILE × TILE` cells): rows `j0..=j1`, columns `i0..=i1`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct TileNodes {
+    pub j0: usize,
+    pub i0: usize,
+    pub j1: usize,
+    pub i1: usize,
+}
+
+impl TileNodes {
+    pub(crate) fn of(tj: usize, ti: usize, nx: usize, ny: usize) -> Self {
+        let (j0, i0) = (tj * TILE, ti * TILE);
+        TileNodes {
+            j0,
+            i0,
+            j1: (j0 + TILE).min(ny - 1),
+            i1: (i0 + TILE).min(nx - 1),
+        }
+    }
+
+    pub(crate) fn width(&self) -> usize {
+        self.i1 - self.i0 + 1
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        (self.j1 - self.j0 + 1) * self.width()
+    }
+}
+
+/// Tiles per row and per column of a grid of `(ny, nx)` nodes (at least 2 each).
+pub(crate) fn tile_counts(nx: usize, ny: usize) -> (usize, usize) {
+    ((nx - 1).div_ceil(TILE), (ny - 1).div_ceil(TILE))
+}
+
+/// A tile's share of the isolines: its segments (whole-grid edge ids) and their crossings.
+pub(crate) type Piece = (Vec<(u64, u64)>, Vec<(u64, [f64; 2])>);
+
+/// Marching squares on the cells of one tile whose node values `vals` (row-major, the
+/// tile's width) are given.
+pub(crate) fn tile_piece(vals: &[f64], t: TileNodes, grid: &GridSpec, level: f64) -> Piece {
+    let (nx, ny, w) = (grid.nx, grid.ny, t.width());
+    let mut segs = Vec::new();
+    for r in 0..t.j1 - t.j0 {
+        let (r0, r1) = (&vals[r * w..(r + 1) * w], &vals[(r + 1) * w..(r + 2) * w]);
+        cell_row_segments(r0, r1, t.j0 + r, t.i0, nx, ny, level, |a, b| segs.push((a, b)));
+    }
+    let node = |j: usize, i: usize| vals[(j - t.j0) * w + (i - t.i0)];
+    let mut points = Vec::with_capacity(2 * segs.len());
+    for &(a, b) in &segs {
+        for e in [a, b] {
+            let ((ja, ia), (jb, ib)) = edge_nodes(e, nx, ny);
+            points.push((
+                e,
+                interpolate(node(ja, ia), node(jb, ib), grid.node(ja, ia), grid.node(jb, ib), level),
+            ));
+        }
+    }
+    (segs, points)
+}
+
+/// The polylines of tiles' pieces, linked through the edges neighbouring tiles share.
+pub(crate) fn link_pieces(pieces: impl IntoIterator<Item = Piece>) -> Vec<Polyline> {
+    let pieces: Vec<Piece> = pieces.into_iter().collect();
+    let total: usize = pieces.iter().map(|p| p.0.len()).sum();
+    let mut segments = Vec::with_capacity(total);
+    let mut at: FxHashMap<u64, [f64; 2]> = FxHashMap::default();
+    at.reserve(2 * total);
+    for (segs, points) in pieces {
+        segments.extend(segs);
+        at.extend(points);
+    }
+    link(&segments, |e| at[&e])
 }
 
 #[cfg(test)]

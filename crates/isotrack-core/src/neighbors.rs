@@ -6,6 +6,8 @@
 //! the border cells, which keeps every query correct (two points within `cell` of each other
 //! always land in the same or adjacent cells after clamping), only slower for far strays.
 
+use rayon::prelude::*;
+
 /// Cell-grid geometry plus the sorted cell ranges.
 #[derive(Clone, Debug)]
 pub struct CellGrid {
@@ -158,25 +160,96 @@ pub struct PointIndex {
     pub sorted: Vec<[f64; 2]>,
     /// `order[slot]` = index of the input point stored at `slot`.
     pub order: Vec<u32>,
+    /// Cells per query radius: a query scans the `(2·reach + 1)²` cells around its own.
+    reach: usize,
 }
+
+/// Points per parallel chunk of [`PointIndex::around`]'s scan.
+const SCAN_CHUNK: usize = 1 << 14;
 
 impl PointIndex {
     /// Index `points` for queries of radius at most `radius` (metres, > 0).
     pub fn new(points: &[[f64; 2]], radius: f64) -> Self {
+        Self::with_reach(points, radius, 1)
+    }
+
+    /// As [`PointIndex::new`] with cells of `radius / reach` (`reach` 1 or 2): a query scans
+    /// 5×5 cells of half the size at `reach = 2`, about 30 % fewer candidates.
+    pub fn with_reach(points: &[[f64; 2]], radius: f64, reach: usize) -> Self {
+        assert!((1..=2).contains(&reach), "reach {reach} is not 1 or 2");
         let (lo, hi) = bounds(points);
-        let mut grid = CellGrid::covering(lo, hi, radius);
+        let mut grid = CellGrid::covering(lo, hi, radius / reach as f64);
         let keys: Vec<u32> = points.iter().map(|p| grid.cell_of(p[0], p[1]) as u32).collect();
         let mut order = Vec::new();
         grid.sort(&keys, &mut order);
         let sorted = order.iter().map(|&i| points[i as usize]).collect();
-        PointIndex { grid, sorted, order }
+        PointIndex {
+            grid,
+            sorted,
+            order,
+            reach,
+        }
+    }
+
+    /// As [`PointIndex::with_reach`], but holding only the points a query of radius
+    /// `radius` around one of the points `centres` can find: those in the cells a query from
+    /// a centre's cell scans. The cells are those of the whole set's index, and points keep
+    /// their order within a cell, so such a query visits the same points in the same order as
+    /// on the whole index (bit-identical sums) while only the neighbourhoods of the centres
+    /// are sorted.
+    pub fn around(points: &[[f64; 2]], radius: f64, reach: usize, centres: &[u32]) -> Self {
+        assert!((1..=2).contains(&reach), "reach {reach} is not 1 or 2");
+        let (lo, hi) = bounds(points);
+        let mut grid = CellGrid::covering(lo, hi, radius / reach as f64);
+        let (nx, ny) = (grid.nx, grid.ny);
+        let mut near = vec![false; nx * ny];
+        for &c in centres {
+            let p = points[c as usize];
+            let (cx, cy) = grid.cell_xy(p[0], p[1]);
+            for y in cy.saturating_sub(reach)..=(cy + reach).min(ny - 1) {
+                near[y * nx + cx.saturating_sub(reach)..=y * nx + (cx + reach).min(nx - 1)]
+                    .iter_mut()
+                    .for_each(|m| *m = true);
+            }
+        }
+        // Chunk by chunk in parallel, compacted without branches (which points are near is
+        // unpredictable).
+        let chunks: Vec<(Vec<u32>, Vec<u32>)> = points
+            .par_chunks(SCAN_CHUNK)
+            .enumerate()
+            .map(|(c, ps)| {
+                let (mut picked, mut keys) = (vec![0u32; ps.len()], vec![0u32; ps.len()]);
+                let mut m = 0;
+                for (i, p) in ps.iter().enumerate() {
+                    let k = grid.cell_of(p[0], p[1]);
+                    picked[m] = (c * SCAN_CHUNK + i) as u32;
+                    keys[m] = k as u32;
+                    m += near[k] as usize;
+                }
+                picked.truncate(m);
+                keys.truncate(m);
+                (picked, keys)
+            })
+            .collect();
+        let picked: Vec<u32> = chunks.iter().flat_map(|c| c.0.iter().copied()).collect();
+        let keys: Vec<u32> = chunks.iter().flat_map(|c| c.1.iter().copied()).collect();
+        let mut slots = Vec::new();
+        grid.sort(&keys, &mut slots);
+        let order: Vec<u32> = slots.iter().map(|&s| picked[s as usize]).collect();
+        let sorted = order.iter().map(|&i| points[i as usize]).collect();
+        PointIndex {
+            grid,
+            sorted,
+            order,
+            reach,
+        }
     }
 
     /// Calls `f(input_index, squared_distance)` for every point with `|p − q| < radius`.
     #[inline]
     pub fn for_each_within(&self, q: [f64; 2], radius: f64, mut f: impl FnMut(usize, f64)) {
         let r2 = radius * radius;
-        for s in self.grid.neighbor_ranges(q[0], q[1]).iter() {
+        for s in self.grid.ranges_within(q[0], q[1], self.reach).iter() {
             let p = self.sorted[s as usize];
             let dx = p[0] - q[0];
             let dy = p[1] - q[1];
@@ -219,6 +292,33 @@ mod tests {
             .collect();
         v.sort();
         v
+    }
+
+    #[test]
+    fn an_index_around_centres_finds_their_neighbours_in_the_same_order() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let pts: Vec<[f64; 2]> = (0..3000)
+            .map(|_| [rng.random_range(0.0..2.0), rng.random_range(0.0..1.0)])
+            .collect();
+        let r = 0.05;
+        let centres: Vec<u32> = (0..3000).step_by(97).collect();
+        let (all, some) = (
+            PointIndex::with_reach(&pts, r, 2),
+            PointIndex::around(&pts, r, 2, &centres),
+        );
+        assert!(
+            some.sorted.len() < pts.len() / 2,
+            "only the neighbourhoods: {}",
+            some.sorted.len()
+        );
+        for &c in &centres {
+            let q = pts[c as usize];
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            all.for_each_within(q, r, |i, d2| a.push((i, d2)));
+            some.for_each_within(q, r, |i, d2| b.push((i, d2)));
+            assert_eq!(a, b);
+            assert_eq!(a.iter().map(|x| x.0).collect::<Vec<_>>().len(), brute(&pts, q, r).len());
+        }
     }
 
     #[test]

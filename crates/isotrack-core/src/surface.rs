@@ -20,12 +20,18 @@
 //!
 //! Nodes no splat reaches hold `+band` (outside). The min is exact in floating point and
 //! order-independent, so the field is bit-identical for any thread count.
+//!
+//! **Isolines** ([`splat_isolines`]): the same field, evaluated and contoured only on the
+//! tiles the gated particles' discs reach (the narrow band), so the work grows with the
+//! surface rather than the area; what the tracker draws.
 
 use crate::contour::{self, Polyline};
 use crate::error::{invalid, Result};
 use crate::levelset::{self, check_positions, GridSpec, Radius};
+use crate::narrowband::{link_pieces, tile_counts, tile_piece, Piece, TileNodes, TILE};
 use crate::neighbors::bounds;
 use rayon::prelude::*;
+use wide::{f64x4, CmpLt};
 
 /// Clip of the target, in units of d: deeper particles carry `−S_CLIP`.
 pub const S_CLIP: f64 = 3.5;
@@ -213,9 +219,8 @@ pub struct Splat {
 /// Rows per parallel strip of the splat.
 const STRIP: usize = 32;
 
-/// `φ(x) = min(band, min_i (|x − x_i| + value_i))` on `grid` (values in metres, the
-/// particles' `s_i` plus any offset), splatted as the module docs say.
-pub fn splat_grid(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings, grid: GridSpec) -> Result<Splat> {
+/// The checks of every splat entry point.
+fn check_splat(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings, grid: GridSpec) -> Result<()> {
     check_positions(positions)?;
     grid.validate()?;
     settings.validate()?;
@@ -232,24 +237,121 @@ pub fn splat_grid(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings
             value[i]
         )));
     }
-    let SplatSettings { gate, core, band, .. } = settings;
+    Ok(())
+}
+
+/// How far from itself a particle of value `v` is splatted (module docs).
+#[inline(always)]
+fn reach(st: &SplatSettings, v: f64) -> f64 {
+    if v >= -st.gate {
+        st.band - v
+    } else {
+        st.core
+    }
+}
+
+/// The node indices `⌈lo/dx⌉ ..= ⌊hi/dx⌋` within `0 ..= n − 1` (`None` when empty), for
+/// `lo`, `hi` offsets from the grid origin. Truncations, not `f64::ceil`/`floor` (a libm
+/// call each on baseline x86-64), on values clamped at 0, where they agree.
+#[inline(always)]
+fn node_span(lo: f64, hi: f64, dx: f64, n: usize) -> Option<(usize, usize)> {
+    let b = hi / dx;
+    if b < 0.0 {
+        return None;
+    }
+    let b = (b as usize).min(n - 1);
+    let a = (lo / dx).max(0.0);
+    let mut ai = a as usize;
+    if (ai as f64) < a {
+        ai += 1;
+    }
+    (ai <= b).then_some((ai, b))
+}
+
+/// Inclusive node spans: `(rows, columns)`.
+type NodeBox = ((usize, usize), (usize, usize));
+
+/// The nodes a particle at `(px, py)` (offsets from the grid origin) reaches within `rad`.
+#[inline(always)]
+fn node_box(px: f64, py: f64, rad: f64, grid: &GridSpec) -> Option<NodeBox> {
+    let rows = node_span(py - rad, py + rad, grid.dx, grid.ny)?;
+    let cols = node_span(px - rad, px + rad, grid.dx, grid.nx)?;
+    Some((rows, cols))
+}
+
+/// A window of the grid's nodes held row-major in a buffer: node `(j0, i0)` first, `width`
+/// nodes per row, rows `j0 ..= j1`.
+struct Window<'a> {
+    buf: &'a mut [f64],
+    j0: usize,
+    j1: usize,
+    i0: usize,
+    width: usize,
+}
+
+impl Window<'_> {
+    /// `node = min(node, |node − p| + v)` on the window's nodes within `rad` of the particle at
+    /// `(px, py)` (offsets from the grid origin): one particle's splat.
+    #[inline]
+    fn splat(&mut self, px: f64, py: f64, v: f64, rad: f64, dx: f64, ((ja, jb), (ia, ib)): NodeBox) {
+        let (ja, jb) = (ja.max(self.j0), jb.min(self.j1));
+        let (ia, ib) = (ia.max(self.i0), ib.min(self.i0 + self.width - 1));
+        if ja > jb || ia > ib {
+            return;
+        }
+        let r2 = rad * rad;
+        // Four nodes at a time, without branches (whether a node is in the disc, and whether
+        // the particle lowers it, are coin flips at the disc's rim); the same arithmetic per
+        // node as one at a time (IEEE square roots), so the field is the same.
+        let (vr2, vv, vdx, vpx) = (f64x4::splat(r2), f64x4::splat(v), f64x4::splat(dx), f64x4::splat(px));
+        let lanes = f64x4::from([0.0, 1.0, 2.0, 3.0]);
+        for j in ja..=jb {
+            let ddy = j as f64 * dx - py;
+            let vddy2 = f64x4::splat(ddy * ddy);
+            let base = (j - self.j0) * self.width;
+            let row = &mut self.buf[base + (ia - self.i0)..=base + (ib - self.i0)];
+            let mut chunks = row.chunks_exact_mut(4);
+            let mut ii = ia;
+            for c in &mut chunks {
+                let ddx = (f64x4::splat(ii as f64) + lanes) * vdx - vpx;
+                let d2 = ddx * ddx + vddy2;
+                let t = d2.sqrt() + vv;
+                let old = f64x4::from([c[0], c[1], c[2], c[3]]);
+                let new = (d2.cmp_lt(vr2) & t.cmp_lt(old)).blend(t, old);
+                c.copy_from_slice(&new.to_array());
+                ii += 4;
+            }
+            for node in chunks.into_remainder() {
+                let ddx = ii as f64 * dx - px;
+                let d2 = ddx * ddx + ddy * ddy;
+                if d2 < r2 {
+                    let t = d2.sqrt() + v;
+                    if t < *node {
+                        *node = t;
+                    }
+                }
+                ii += 1;
+            }
+        }
+    }
+}
+
+/// `φ(x) = min(band, min_i (|x − x_i| + value_i))` on `grid` (values in metres, the
+/// particles' `s_i` plus any offset), splatted as the module docs say.
+pub fn splat_grid(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings, grid: GridSpec) -> Result<Splat> {
+    check_splat(positions, value, settings, grid)?;
     let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
-    let reach = |v: f64| if v >= -gate { band - v } else { core };
+    let boxes: Vec<Option<NodeBox>> = positions
+        .par_iter()
+        .zip(value.par_iter())
+        .map(|(p, &v)| node_box(p[0] - grid.origin[0], p[1] - grid.origin[1], reach(&settings, v), &grid))
+        .collect();
     // Particles bucketed by the strips their splat rows touch (CSR, in particle order).
     let n_strips = ny.div_ceil(STRIP);
-    let row_range = |i: usize| -> Option<(usize, usize)> {
-        let rad = reach(value[i]);
-        let y = positions[i][1] - grid.origin[1];
-        let j0 = ((y - rad) / dx).ceil().max(0.0);
-        let j1 = ((y + rad) / dx).floor().min(ny as f64 - 1.0);
-        (j0 <= j1).then_some((j0 as usize, j1 as usize))
-    };
     let mut count = vec![0u32; n_strips + 1];
-    for i in 0..positions.len() {
-        if let Some((j0, j1)) = row_range(i) {
-            for s in j0 / STRIP..=j1 / STRIP {
-                count[s + 1] += 1;
-            }
+    for ((j0, j1), _) in boxes.iter().flatten() {
+        for s in j0 / STRIP..=j1 / STRIP {
+            count[s + 1] += 1;
         }
     }
     for s in 0..n_strips {
@@ -257,49 +359,219 @@ pub fn splat_grid(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings
     }
     let mut fill = count.clone();
     let mut members = vec![0u32; count[n_strips] as usize];
-    for i in 0..positions.len() {
-        if let Some((j0, j1)) = row_range(i) {
+    for (i, b) in boxes.iter().enumerate() {
+        if let Some(((j0, j1), _)) = b {
             for s in j0 / STRIP..=j1 / STRIP {
                 members[fill[s] as usize] = i as u32;
                 fill[s] += 1;
             }
         }
     }
-    let mut field = vec![band; nx * ny];
+    let mut field = vec![settings.band; nx * ny];
     field.par_chunks_mut(STRIP * nx).enumerate().for_each(|(s, rows)| {
-        let jbase = s * STRIP;
-        let jend = jbase + rows.len() / nx;
+        let j0 = s * STRIP;
+        let mut w = Window {
+            j1: j0 + rows.len() / nx - 1,
+            buf: rows,
+            j0,
+            i0: 0,
+            width: nx,
+        };
         for &i in &members[count[s] as usize..count[s + 1] as usize] {
             let (p, v) = (positions[i as usize], value[i as usize]);
-            let rad = reach(v);
-            let (px, py) = (p[0] - grid.origin[0], p[1] - grid.origin[1]);
-            let j0 = (((py - rad) / dx).ceil().max(0.0) as usize).max(jbase);
-            let j1 = (((py + rad) / dx).floor().min(ny as f64 - 1.0) as usize).min(jend - 1);
-            let i0 = ((px - rad) / dx).ceil().max(0.0) as usize;
-            let i1x = ((px + rad) / dx).floor().min(nx as f64 - 1.0);
-            if i1x < 0.0 {
-                continue;
+            let b = boxes[i as usize].expect("bucketed particles have a box");
+            w.splat(
+                p[0] - grid.origin[0],
+                p[1] - grid.origin[1],
+                v,
+                reach(&settings, v),
+                dx,
+                b,
+            );
+        }
+    });
+    let gated = value.iter().filter(|v| **v >= -settings.gate).count();
+    Ok(Splat { field, gated })
+}
+
+/// The splat's isolines plus what they cost.
+#[derive(Clone, Debug)]
+pub struct SplatIsolines {
+    /// The level-`level` isolines of the splat field.
+    pub lines: Vec<Polyline>,
+    /// Tiles evaluated (of `TILE × TILE` cells each) and in all.
+    pub tiles: usize,
+    pub tiles_total: usize,
+    /// Particles splatted exactly (value `≥ −gate`), and particle splats onto tiles in all.
+    pub gated: usize,
+    pub splats: usize,
+}
+
+/// Particles per parallel chunk of the tile bucketing.
+const PICK_CHUNK: usize = 1 << 14;
+
+/// The isolines at `level` of [`splat_grid`]'s field, computed only on the tiles of
+/// `TILE × TILE` cells that the discs of the gated particles (value `≥ −gate`) reach: each
+/// such tile's nodes get the exact splat of every particle reaching them (equal to
+/// [`splat_grid`]'s), marching squares runs on its cells, and the pieces are linked through
+/// the edges the tiles share. Elsewhere the field holds the clamp `+band` or a deep
+/// particle's core (`≤ core − gate < 0`); a tile with no gated disc holds no zero crossing
+/// as long as every deep particle's core lies inside the band of the gated ones — true of
+/// the exact target, whose deep particles are more than `gate` below the surface, and
+/// measured for the models (`isotrack bench`). The work grows with the surface, not the area.
+pub fn splat_isolines(
+    positions: &[[f64; 2]],
+    value: &[f64],
+    settings: SplatSettings,
+    grid: GridSpec,
+    level: f64,
+) -> Result<SplatIsolines> {
+    check_splat(positions, value, settings, grid)?;
+    if !level.is_finite() {
+        return Err(invalid("level must be finite"));
+    }
+    Ok(splat_isolines_checked(positions, value, settings, grid, level))
+}
+
+/// [`splat_isolines`] on inputs already checked (the tracker's).
+pub(crate) fn splat_isolines_checked(
+    positions: &[[f64; 2]],
+    value: &[f64],
+    settings: SplatSettings,
+    grid: GridSpec,
+    level: f64,
+) -> SplatIsolines {
+    let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
+    let gated = value.iter().filter(|v| **v >= -settings.gate).count();
+    if nx < 2 || ny < 2 {
+        return SplatIsolines {
+            lines: Vec::new(),
+            tiles: 0,
+            tiles_total: 0,
+            gated,
+            splats: 0,
+        };
+    }
+    let (ntx, nty) = tile_counts(nx, ny);
+    // The tiles holding a box of nodes: node k lies in the tiles of cells k − 1 and k.
+    let tiles_of = |((j0, j1), (i0, i1)): NodeBox| {
+        (
+            (j0.saturating_sub(1) / TILE, (j1 / TILE).min(nty - 1)),
+            (i0.saturating_sub(1) / TILE, (i1 / TILE).min(ntx - 1)),
+        )
+    };
+    let offset = |p: &[f64; 2]| (p[0] - grid.origin[0], p[1] - grid.origin[1]);
+    let mut marked = vec![false; ntx * nty];
+    for (p, &v) in positions.iter().zip(value) {
+        if v >= -settings.gate {
+            let (px, py) = offset(p);
+            if let Some(b) = node_box(px, py, reach(&settings, v), &grid) {
+                let ((ta, tb), (sa, sb)) = tiles_of(b);
+                for tj in ta..=tb {
+                    marked[tj * ntx + sa..=tj * ntx + sb].iter_mut().for_each(|m| *m = true);
+                }
             }
-            let i1 = i1x as usize;
-            let r2 = rad * rad;
-            for j in j0..=j1 {
-                let ddy = j as f64 * dx - py;
-                let row = &mut rows[(j - jbase) * nx..(j - jbase + 1) * nx];
-                for (ii, node) in row.iter_mut().enumerate().take(i1 + 1).skip(i0) {
-                    let ddx = ii as f64 * dx - px;
-                    let d2 = ddx * ddx + ddy * ddy;
-                    if d2 < r2 {
-                        let t = d2.sqrt() + v;
-                        if t < *node {
-                            *node = t;
+        }
+    }
+    // Deep particles reach `core` around themselves: those whose own tile lies more than
+    // `core + dx` (in whole tiles; a node on a tile's edge is in both tiles) from every marked
+    // tile are skipped on one lookup.
+    let tile_w = TILE as f64 * dx;
+    let k = ((settings.core + dx) / tile_w).ceil() as usize;
+    let mut near = vec![false; ntx * nty];
+    for tj in 0..nty {
+        for ti in 0..ntx {
+            if marked[tj * ntx + ti] {
+                for a in tj.saturating_sub(k)..=(tj + k).min(nty - 1) {
+                    near[a * ntx + ti.saturating_sub(k)..=a * ntx + (ti + k).min(ntx - 1)]
+                        .iter_mut()
+                        .for_each(|m| *m = true);
+                }
+            }
+        }
+    }
+    let inv_tile_w = 1.0 / tile_w;
+    // A particle outside the grid by more than `core` reaches no node; nearer, the clamped
+    // border tile's neighbourhood holds every tile it can reach.
+    let deep_skipped = |px: f64, py: f64| -> bool {
+        // (`as i32`: one instruction, where a saturating `as usize` is a dozen.)
+        let (ux, uy) = ((px * inv_tile_w).max(0.0), (py * inv_tile_w).max(0.0));
+        let (tx, ty) = ((ux as i32 as usize).min(ntx - 1), (uy as i32 as usize).min(nty - 1));
+        !near[ty * ntx + tx]
+    };
+    // (tile, particle) for every particle reaching a marked tile, chunk by chunk in particle
+    // order, then bucketed by tile (a stable counting sort).
+    let pairs: Vec<Vec<(u32, u32)>> = positions
+        .par_chunks(PICK_CHUNK)
+        .zip(value.par_chunks(PICK_CHUNK))
+        .enumerate()
+        .map(|(c, (ps, vs))| {
+            let mut mine = Vec::new();
+            for (k, (p, &v)) in ps.iter().zip(vs).enumerate() {
+                let (px, py) = offset(p);
+                if v < -settings.gate && deep_skipped(px, py) {
+                    continue;
+                }
+                let Some(b) = node_box(px, py, reach(&settings, v), &grid) else {
+                    continue;
+                };
+                let ((ta, tb), (sa, sb)) = tiles_of(b);
+                for tj in ta..=tb {
+                    for ti in sa..=sb {
+                        if marked[tj * ntx + ti] {
+                            mine.push(((tj * ntx + ti) as u32, (c * PICK_CHUNK + k) as u32));
                         }
                     }
                 }
             }
-        }
-    });
-    let gated = value.iter().filter(|v| **v >= -gate).count();
-    Ok(Splat { field, gated })
+            mine
+        })
+        .collect();
+    let mut start = vec![0u32; ntx * nty + 1];
+    for &(t, _) in pairs.iter().flatten() {
+        start[t as usize + 1] += 1;
+    }
+    for t in 0..ntx * nty {
+        start[t + 1] += start[t];
+    }
+    let splats = start[ntx * nty] as usize;
+    let mut members = vec![0u32; splats];
+    let mut cursor = start.clone();
+    for &(t, i) in pairs.iter().flatten() {
+        members[cursor[t as usize] as usize] = i;
+        cursor[t as usize] += 1;
+    }
+    let tiles: Vec<usize> = (0..ntx * nty).filter(|&t| marked[t]).collect();
+    let pieces: Vec<Piece> = tiles
+        .par_iter()
+        .map(|&t| {
+            let tn = TileNodes::of(t / ntx, t % ntx, nx, ny);
+            let mut vals = vec![settings.band; tn.len()];
+            let mut w = Window {
+                buf: &mut vals,
+                j0: tn.j0,
+                j1: tn.j1,
+                i0: tn.i0,
+                width: tn.width(),
+            };
+            for &i in &members[start[t] as usize..start[t + 1] as usize] {
+                let (p, v) = (positions[i as usize], value[i as usize]);
+                let (px, py) = offset(&p);
+                let rad = reach(&settings, v);
+                if let Some(b) = node_box(px, py, rad, &grid) {
+                    w.splat(px, py, v, rad, dx, b);
+                }
+            }
+            tile_piece(&vals, tn, &grid, level)
+        })
+        .collect();
+    SplatIsolines {
+        lines: link_pieces(pieces),
+        tiles: tiles.len(),
+        tiles_total: ntx * nty,
+        gated,
+        splats,
+    }
 }
 
 #[cfg(test)]
@@ -424,6 +696,63 @@ mod tests {
         }
     }
 
+    /// The isolines' vertices as bit patterns, sorted (two contours of one field link the
+    /// same crossings, in an order that depends on where they start).
+    fn vertex_bits(lines: &[Polyline]) -> Vec<[u64; 2]> {
+        let mut v: Vec<[u64; 2]> = lines
+            .iter()
+            .flatten()
+            .map(|p| [p[0].to_bits(), p[1].to_bits()])
+            .collect();
+        v.sort_unstable();
+        v.dedup();
+        v
+    }
+
+    #[test]
+    fn tiled_isolines_are_the_contour_of_the_whole_field() {
+        // Two disks' distances with a deterministic error of up to ±0.15 d, at several grid
+        // spacings: the band's tiles alone give exactly the whole field's isolines.
+        let d = 0.02;
+        let mut pts = lattice_disk([0.5, 0.5], 0.2, d);
+        pts.extend(lattice_disk([1.0, 0.35], 0.06, d));
+        let v: Vec<f64> = pts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let depth = [([0.5, 0.5], 0.2 + 0.5 * d), ([1.0, 0.35], 0.06 + 0.5 * d)]
+                    .iter()
+                    .map(|(c, r): &([f64; 2], f64)| r - ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt())
+                    .fold(f64::NEG_INFINITY, f64::max);
+                let noise = (((i * 7919) % 31) as f64 / 15.0 - 1.0) * 0.15 * d;
+                (-depth + noise).max(-S_CLIP * d)
+            })
+            .collect();
+        for dx in [0.25 * d, 0.5 * d, 0.8 * d] {
+            let grid = GridSpec {
+                origin: [0.2, 0.1],
+                dx,
+                nx: (1.0 / dx) as usize,
+                ny: (0.7 / dx) as usize,
+            };
+            let st = SplatSettings::for_spacing(d);
+            let full = splat_grid(&pts, &v, st, grid).unwrap();
+            let want = contour::isolines(&full.field, grid, 0.0).unwrap();
+            let got = splat_isolines(&pts, &v, st, grid, 0.0).unwrap();
+            assert_eq!(want.len(), 2, "two loops at dx = {dx}");
+            assert_eq!(got.lines.len(), want.len());
+            assert_eq!(vertex_bits(&got.lines), vertex_bits(&want), "dx = {dx}");
+            // (At the coarser spacings a tile is as wide as the big disk's radius.)
+            let part = if dx < 0.3 * d {
+                got.tiles_total / 2
+            } else {
+                got.tiles_total
+            };
+            assert!(got.tiles < part, "{} of {} tiles", got.tiles, got.tiles_total);
+            assert_eq!(got.gated, full.gated);
+        }
+    }
+
     #[test]
     fn bad_values_are_refused() {
         let g = GridSpec {
@@ -444,5 +773,10 @@ mod tests {
             .to_string()
             .contains("gate"));
         assert!(surface_distance(&[[0.0, 0.0]], 0.01, -1.0, 0.005, 0.07).is_err());
+        assert!(splat_isolines(&[[0.0, 0.0]], &[f64::INFINITY], st, g, 0.0).is_err());
+        assert!(splat_isolines(&[[0.0, 0.0]], &[0.0], st, g, f64::NAN)
+            .unwrap_err()
+            .to_string()
+            .contains("level"));
     }
 }

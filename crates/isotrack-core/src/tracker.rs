@@ -3,13 +3,15 @@
 //! φ̂ → reconstruction `M` → isolines, red). A [`Tracker`] is built once from its settings
 //! and an optional model; [`Tracker::frame`] builds the neighbor index of the frame's
 //! positions once and every stage reuses it. The results are bit-identical to the separate
-//! functions of `levelset`, `contour` and `model` (same arithmetic in the same order).
+//! functions of `levelset`, `contour`, `surface` and `model` (same arithmetic in the same
+//! order); the splat's isolines are those of [`crate::surface::splat_isolines`] (the band's
+//! tiles only), which equal the contour of its whole field wherever the gate holds.
 //! Lengths in metres; times in seconds.
 
 use crate::contour::{isolines, Polyline};
 use crate::error::{invalid, Result};
 use crate::features::{invariant_features, invariant_features_of, lattice_count, FeatureParams, INVARIANT_FEATURES};
-use crate::surface::S_CLIP;
+use crate::surface::{splat_grid, splat_isolines_checked, S_CLIP};
 
 /// How many neighbours below a full lattice's count a particle may miss and still be
 /// treated as deep (a particle one spacing below a flat surface misses 3 at `h = 2.8 d`).
@@ -17,6 +19,7 @@ pub const DEEP_MARGIN: i32 = 2;
 use crate::levelset::{self, check_positions, GridSpec, Method, Radius};
 use crate::model::Model;
 use crate::neighbors::PointIndex;
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// What a tracker needs to know once: the particle radius `r` and Zhu–Bridson radius `R`
@@ -69,14 +72,18 @@ pub struct Stages {
 /// Wall time of each stage of one frame, s (zero for stages not run).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StageTimes {
-    /// Positions to f64 and the neighbor index (shared by every stage below).
+    /// Positions to f64 and the neighbor index (shared by every stage below but the splat,
+    /// which needs none: not built when only the splat's stages run).
     pub index: f64,
     pub phi: f64,
     pub truth_grid: f64,
     pub truth_contour: f64,
     pub features: f64,
     pub inference: f64,
+    /// The reconstruction; for the splat, its isolines too (one tiled pass), and the whole
+    /// field when asked for.
     pub reconstruct: f64,
+    /// Marching squares on the learned field (zero for the splat: part of `reconstruct`).
     pub learned_contour: f64,
 }
 
@@ -216,21 +223,27 @@ impl Tracker {
         let s = &self.settings;
         let mut out = TrackedFrame::default();
         let t = Instant::now();
-        let pos: Vec<[f64; 2]> = p.positions.iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
+        let pos: Vec<[f64; 2]> = p.positions.par_iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
         check_positions(&pos)?;
-        let index = PointIndex::new(&pos, s.r_big);
+        // The splat needs no index (it buckets the particles by tile itself).
+        let splat = match s.method {
+            Method::Splat(st) => Some(st),
+            _ => None,
+        };
+        let index =
+            (stages.phi || stages.truth || (stages.learned && splat.is_none())).then(|| PointIndex::new(&pos, s.r_big));
         out.times.index = t.elapsed().as_secs_f64();
         let radius = Radius::Uniform(s.radius);
-        if stages.phi || stages.truth {
-            let neg_r = levelset::neg_radius_sorted(&index, radius);
+        if let Some(index) = index.as_ref().filter(|_| stages.phi || stages.truth) {
+            let neg_r = levelset::neg_radius_sorted(index, radius);
             if stages.phi {
                 let t = Instant::now();
-                out.phi = Some(levelset::particles_indexed(&index, &pos, &neg_r, s.r_big));
+                out.phi = Some(levelset::particles_indexed(index, &pos, &neg_r, s.r_big));
                 out.times.phi = t.elapsed().as_secs_f64();
             }
             if stages.truth {
                 let t = Instant::now();
-                let field = levelset::grid_indexed(&index, &neg_r, s.r_big, s.grid, Method::Centroid);
+                let field = levelset::grid_indexed(index, &neg_r, s.r_big, s.grid, Method::Centroid);
                 out.times.truth_grid = t.elapsed().as_secs_f64();
                 let t = Instant::now();
                 out.truth = Some(isolines(&field, s.grid, 0.0)?);
@@ -275,17 +288,29 @@ impl Tracker {
             levelset::check_reconstruction(&phi_hat, n, s.r_big, offset_c, s.method)?;
             let t = Instant::now();
             let u = s.method.value_unit();
-            let value: Vec<f64> = index
-                .order
-                .iter()
-                .map(|&i| (phi_hat[i as usize] + offset_c) * u)
-                .collect();
-            let field = levelset::grid_indexed(&index, &value, s.r_big, s.grid, s.method);
-            out.times.reconstruct = t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            out.learned = Some(isolines(&field, s.grid, 0.0)?);
-            out.times.learned_contour = t.elapsed().as_secs_f64();
-            out.learned_field = stages.fields.then_some(field);
+            if let Some(st) = splat {
+                // The isolines from the band's tiles alone (reconstruction and contour in one
+                // pass, timed as the reconstruction); the whole field only when asked for.
+                let value: Vec<f64> = phi_hat.iter().map(|v| (v + offset_c) * u).collect();
+                out.learned = Some(splat_isolines_checked(&pos, &value, st, s.grid, 0.0).lines);
+                if stages.fields {
+                    out.learned_field = Some(splat_grid(&pos, &value, st, s.grid)?.field);
+                }
+                out.times.reconstruct = t.elapsed().as_secs_f64();
+            } else {
+                let index = index.as_ref().expect("built for every other reconstruction");
+                let value: Vec<f64> = index
+                    .order
+                    .iter()
+                    .map(|&i| (phi_hat[i as usize] + offset_c) * u)
+                    .collect();
+                let field = levelset::grid_indexed(index, &value, s.r_big, s.grid, s.method);
+                out.times.reconstruct = t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                out.learned = Some(isolines(&field, s.grid, 0.0)?);
+                out.times.learned_contour = t.elapsed().as_secs_f64();
+                out.learned_field = stages.fields.then_some(field);
+            }
             out.phi_hat = Some(phi_hat);
         }
         Ok(out)
@@ -296,6 +321,7 @@ impl Tracker {
 mod tests {
     use super::*;
     use crate::levelset::{reconstruct_grid, zhu_bridson_grid, zhu_bridson_particles};
+    use crate::surface::SplatSettings;
 
     /// A pool and a drop, with made-up pressure, density and neighbor counts.
     struct Sample {
@@ -414,6 +440,59 @@ mod tests {
             )
             .unwrap();
         assert_eq!(g.learned, g.truth);
+    }
+
+    #[test]
+    fn splat_values_give_the_contour_of_splat_grid_with_or_without_the_field() {
+        let sample = drop_and_pool();
+        let fp = sample.particles();
+        let d = 0.02;
+        let s = TrackerSettings {
+            method: Method::Splat(SplatSettings::for_spacing(d)),
+            ..settings()
+        };
+        let tr = Tracker::new(s, None).unwrap();
+        let pos: Vec<[f64; 2]> = sample.x.iter().map(|q| [q[0] as f64, q[1] as f64]).collect();
+        // Values in d: the pool's top two rows and side columns, and the drop, shallow; the
+        // rest deep.
+        let vals: Vec<f64> = (0..pos.len())
+            .map(|i| {
+                if i >= 180 || i % 30 == 0 || i % 30 == 29 {
+                    -0.5
+                } else {
+                    -3.0
+                }
+            })
+            .collect();
+        let metres: Vec<f64> = vals.iter().map(|v| (v + 0.1) * d).collect();
+        let want_field = splat_grid(&pos, &metres, SplatSettings::for_spacing(d), s.grid)
+            .unwrap()
+            .field;
+        let want = isolines(&want_field, s.grid, 0.0).unwrap();
+        assert!(!want.is_empty());
+        let bits = |l: &[Polyline]| {
+            let mut v: Vec<[u64; 2]> = l.iter().flatten().map(|p| [p[0].to_bits(), p[1].to_bits()]).collect();
+            v.sort_unstable();
+            v
+        };
+        for fields in [false, true] {
+            let st = Stages {
+                phi: false,
+                truth: false,
+                learned: true,
+                fields,
+            };
+            let given = Values::Given {
+                phi_hat: &vals,
+                offset_c: 0.1,
+            };
+            let f = tr.frame(&fp, st, given).unwrap();
+            let lines = f.learned.unwrap();
+            assert_eq!(lines.len(), want.len());
+            assert_eq!(bits(&lines), bits(&want));
+            assert_eq!(f.learned_field, fields.then(|| want_field.clone()));
+            assert_eq!(f.times.learned_contour, 0.0, "the splat contours its tiles itself");
+        }
     }
 
     #[test]
