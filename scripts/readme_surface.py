@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-HEADING = "## The learned surface (issue 17, in progress)"
+HEADING = "## The learned surface (the default pipeline)"
 
 
 def section(src: Path, cmd: str) -> str:
@@ -65,11 +65,22 @@ def section(src: Path, cmd: str) -> str:
                if dm < dc else
                f"**Learning does not beat the constant: the model's isolines are {dm:.3f} d from the truth, "
                f"the best constant's {dc:.3f} d")
+    # The issue's accuracy targets, each checked at every spacing on the seeds' mean.
+    worst_d = max(np.mean(per_seed("mean_dist_mean_d", sp)) for sp in sps)
+    worst_iou = min(np.mean(per_seed("iou_mean", sp)) for sp in sps)
+    worst_gain = min(mean("constant", "mean_dist_mean_d", sp) / np.mean(per_seed("mean_dist_mean_d", sp))
+                     for sp in sps)
+    checks = [(f"isoline distance ≤ 0.10 d at every spacing (worst {worst_d:.3f} d)", worst_d <= 0.10),
+              (f"IoU ≥ 0.98 at every spacing (worst {worst_iou:.3f})", worst_iou >= 0.98),
+              (f"≥ 2x closer than the best constant (worst {worst_gain:.1f}x)", worst_gain >= 2),
+              (f"validation R² ≥ 0.9 ({min(r2):.3f})", min(r2) >= 0.9)]
+    met = [c for c, ok in checks if ok]
+    missed = [c for c, ok in checks if not ok]
     L += ["", f"Validation R² of s_i / d (the particles without a full neighbourhood, the only ones the "
           f"tracker asks the model about): {np.mean(r2):.3f} [{min(r2):.3f}–{max(r2):.3f}]. " + verdict
           + f"; the exact target through the same splat gives {de:.3f} d, so the model is "
-          f"{dm / de:.1f}x short of what the pipeline allows.** The issue's targets (≤ 0.10 d, IoU ≥ "
-          "0.98, 2x the constant, R² ≥ 0.9) are not all met yet.", ""]
+          f"{dm / de:.1f}x short of what the pipeline allows.** Accuracy targets of the issue met: "
+          + ("; ".join(met) or "none") + ". Missed: " + ("; ".join(missed) or "none") + ".", ""]
     return "\n".join(L) + "\n"
 
 

@@ -107,7 +107,7 @@ def d(tmp_path_factory) -> Path:
                      ("mmruns", "mismatch.h5"), ("nanruns", "nanrun.h5"), ("goodruns", "run.h5")):
         (d / sub).mkdir()
         (d / sub / "tiny.h5").write_bytes((d / src).read_bytes())
-    build_dataset([run], d / "data.h5", block_frames=1)
+    build_dataset([run], d / "data.h5", block_frames=1, preset="paper")
     # model files
     good = _save(d / "good.safetensors")
     raw = good.read_bytes()
@@ -186,7 +186,7 @@ def _sim():
 def _dataset(d, name):
     from isotrack.dataset import build_dataset
 
-    return build_dataset([d / name], d / "sub" / f"ds_{name}", block_frames=1)
+    return build_dataset([d / name], d / "sub" / f"ds_{name}", block_frames=1, preset="paper")
 
 
 def _train(d, data="data.h5", **kw):
@@ -401,7 +401,7 @@ API_CASES = {
     "dataset-nan-values": (lambda d: _dataset(d, "nanrun.h5"),
                            (ValueError, r"feature 'p' has 1 non-finite values")),
     "dataset-val-fraction": (lambda d: __import__("isotrack.dataset").dataset.build_dataset(
-        [d / "run.h5"], d / "sub" / "vf.h5", val_fraction=1.0),
+        [d / "run.h5"], d / "sub" / "vf.h5", val_fraction=1.0, preset="paper"),
         (ValueError, r"val_fraction must be in \[0, 1\)")),
     "train-epochs-zero": (lambda d: _train(d, epochs=0), (ValueError, r"epochs must be >= 1")),
     "train-not-a-dataset": (lambda d: _train(d, data="run.h5"),
@@ -510,8 +510,11 @@ CLI_CASES = {
     "cli-dataset-mismatched-run": ("dataset --scenes {d}/tiny.toml --frames 3 --runs-dir "
                                    "{d}/mmruns --out {d}/sub/d.h5",
                                    r"/density has shape \(3, 7\)"),
+    # the default (surface) preset's features refuse the NaN, the paper preset's rows too
     "cli-dataset-nan-run": ("dataset --scenes {d}/tiny.toml --frames 3 --runs-dir "
-                            "{d}/nanruns --out {d}/sub/d.h5", r"non-finite values"),
+                            "{d}/nanruns --out {d}/sub/d.h5", r"pressure must be finite \(particle 3: .*NaN\)"),
+    "cli-dataset-nan-run-paper": ("dataset --scenes {d}/tiny.toml --frames 3 --runs-dir "
+                                  "{d}/nanruns --preset paper --out {d}/sub/d.h5", r"non-finite values"),
     "cli-dataset-val-fraction": ("dataset --scenes {d}/tiny.toml --frames 3 --runs-dir "
                                  "{d}/goodruns --val-fraction 1.5 --out {d}/sub/d.h5",
                                  r"val_fraction must be in \[0, 1\)"),

@@ -249,6 +249,25 @@ def test_header_is_generated_and_complete(libdir):
         assert r.returncode == 0, r.stderr
 
 
+def test_the_built_in_model_loads_through_the_c_abi(libdir):
+    # isotrack_model_load_default: the Python package's DEFAULT_MODEL, compiled in.
+    import ctypes
+
+    lib = ctypes.CDLL(str(libdir / "libisotrack_capi.so"))
+    lib.isotrack_model_feature_name.restype = ctypes.c_char_p
+    lib.isotrack_model_n_features.restype = ctypes.c_size_t
+    model = ctypes.c_void_p()
+    assert lib.isotrack_model_load_default(ctypes.byref(model)) == 0 and model.value
+    try:
+        want = isotrack.default_model().features
+        assert lib.isotrack_model_n_features(model) == len(want) == 12
+        got = [lib.isotrack_model_feature_name(model, ctypes.c_size_t(i)).decode() for i in range(len(want))]
+        assert got == want
+    finally:
+        lib.isotrack_model_free(model)
+    assert lib.isotrack_model_load_default(None) == 1  # ISOTRACK_ERR_NULL_POINTER
+
+
 def test_tracker_for_spacing_takes_surface_models_and_checks_its_lengths(libdir):
     # ctypes on the shared library: the spacing-aware constructor accepts a model of the
     # surface distance (the splat), the plain one refuses it, and bad lengths are named.

@@ -11,7 +11,7 @@ from conftest import run_cli
 
 def test_dataset_features_train_export_from_the_command_line(tmp_path, tiny_scene):
     data = tmp_path / "data" / "train.h5"
-    r = run_cli("dataset", "--scenes", tiny_scene, "--frames", 6, "--out", data, "--quiet")
+    r = run_cli("dataset", "--scenes", tiny_scene, "--frames", 6, "--out", data, "--preset", "paper", "--quiet")
     assert r.returncode == 0, r.stderr
     assert "samples" in r.stdout
     r = run_cli("features", data, "--out", tmp_path / "feat")
@@ -45,11 +45,10 @@ def test_train_rejects_bad_options(tmp_path):
 
 def test_the_surface_preset_from_dataset_to_evaluation(tmp_path, tiny_scene):
     # The learned surface end to end through the CLI: the dataset of invariant features and
-    # s_i / d, a model that records them, its offset fitted with the splat, and an evaluation
+    # s_i / d (the default preset), a model that records them, its offset fitted with the splat, and an evaluation
     # that scores it and its own baselines through the splat.
     data = tmp_path / "data" / "train.h5"
-    r = run_cli("dataset", "--scenes", tiny_scene, "--frames", 6, "--out", data, "--preset", "surface",
-                "--quiet")
+    r = run_cli("dataset", "--scenes", tiny_scene, "--frames", 6, "--out", data, "--quiet")  # the default
     assert r.returncode == 0, r.stderr
     model = tmp_path / "models" / "surface.safetensors"
     r = run_cli("train", "--model", "proposed", "--data", data, "--out", model, "--epochs", 2,

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import json
+from functools import partial
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
-from isotrack.dataset import build_dataset, dataset_info, load_split, lstm_sequences
+from isotrack.dataset import build_dataset as _build_dataset
+from isotrack.dataset import dataset_info, load_split, lstm_sequences
 from isotrack.features import feature_study
+
+# These tests check the paper preset's rows (x, y, p, rho, N -> phi) on synthetic run files.
+build_dataset = partial(_build_dataset, preset="paper")
 
 
 def write_sim(

@@ -144,7 +144,7 @@ def test_dataset_killed_never_leaves_a_partial_output(tmp_path, sig):
     _fake_run(runs / "fake.h5", frames, n)
     out = tmp_path / "data" / "d.h5"
     args = ["dataset", "--scenes", "fake", "--frames", frames, "--runs-dir", runs, "--out", out,
-            "--quiet"]
+            "--preset", "paper", "--quiet"]
     outcomes = []
     # Kill while the temporary file is being written (it appears, then data goes in), and
     # once more around the rename.
@@ -173,7 +173,7 @@ def _make_dataset(tmp_path: Path) -> Path:
     _fake_run(runs / "fake.h5", 10, 400)
     out = tmp_path / "d.h5"
     _run("dataset", "--scenes", "fake", "--frames", 10, "--runs-dir", runs, "--out", out,
-         "--block-frames", 2, "--quiet")
+         "--block-frames", 2, "--preset", "paper", "--quiet")
     return out
 
 

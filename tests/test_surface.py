@@ -52,6 +52,30 @@ def test_a_constant_through_the_splat_is_clearly_worse_than_the_exact_target(fra
     assert min(consts) > 3 * exact, (min(consts), exact)
 
 
+def test_track_draws_the_built_in_learned_surface_by_default(frame):
+    # The default pipeline: the shipped model is the full study's, byte for byte, and
+    # `track` without a model draws it through the splat — near the truth, where a constant
+    # through the same pipeline is not.
+    from pathlib import Path
+
+    shipped = Path(__file__).resolve().parents[1] / "docs/results/full/surface/models/surface.safetensors"
+    assert isotrack.DEFAULT_MODEL.read_bytes() == shipped.read_bytes()
+    model = isotrack.default_model()
+    assert (model.target, model.feature_set, model.metadata["units"]) == ("surface_distance", "invariant", "d")
+    p = frame.params
+    lines = isotrack.track(frame)
+    explicit = isotrack.track(frame, model)
+    assert len(lines) == len(explicit) > 0
+    assert all(np.array_equal(a, b) for a, b in zip(lines, explicit, strict=True))
+    truth = isotrack.Tracker(p).frame(frame, phi=False, learned=False).truth
+    learned = isoline_distance(lines, truth, p.d)[0]
+    best = json.loads((shipped.parents[1] / "summary.json").read_text())["baselines"]["constant"]
+    const = isotrack.constant_model(best["value_d"], best["offset_c_d"], like=model)
+    constant = isoline_distance(isotrack.track(frame, const), truth, p.d)[0]
+    # measured: 0.13 d; the study's best constant 0.38 d
+    assert learned < 0.2 and constant > 2 * learned, (learned, constant)
+
+
 def test_target_is_the_depth_below_the_surface_in_units_of_d(frame):
     s = _target(frame)
     assert s.min() == pytest.approx(-_core.SURFACE_CLIP) and s.max() < 0
@@ -95,8 +119,16 @@ def test_surface_dataset_holds_invariant_features_and_the_distance_target(tmp_pa
     from isotrack.simulate import simulate_to_h5
 
     run = simulate_to_h5("dam_break", tmp_path / "r.h5", frames=4, progress=False)
-    info = build_dataset([run], tmp_path / "s.h5", preset="surface", block_frames=1)
+    info = build_dataset([run], tmp_path / "s.h5", block_frames=1)  # the default preset
     assert info["preset"] == "surface"
+    # The feature study reads the dataset's own columns: the invariant features and s/d,
+    # which falls (deeper) as the neighbour count rises.
+    from isotrack.features import feature_study
+
+    study = feature_study(tmp_path / "s.h5", tmp_path / "study")
+    cols = study["columns"]
+    assert cols == [*isotrack.INVARIANT_FEATURES, "s/d"] and study["matrix"].shape == (13, 13)
+    assert study["matrix"][cols.index("n"), cols.index("s/d")] < -0.5
     with h5py.File(tmp_path / "s.h5") as f:
         assert json.loads(f.attrs["feature_names"]) == list(isotrack.INVARIANT_FEATURES)
         assert f.attrs["target_name"] == "surface_distance" and f.attrs["target_units"] == "d"
@@ -162,3 +194,7 @@ def test_the_readme_section_states_the_summary_it_is_given(tmp_path):
     assert "| 0.014 | 0.225 [0.150–0.300] | 0.600 | 0.075 |" in text
     assert "2-64-32-1" in text and "7 epochs" in text and "2.7x closer than the best constant" in text
     assert "0.925 [0.900–0.950]" in text and "3.0x short" in text
+    # worst spacing 0.225 d, IoU 0.965, 2.7x, R² 0.900
+    assert "Missed: isoline distance ≤ 0.10 d at every spacing (worst 0.225 d); IoU ≥ 0.98 at every " \
+           "spacing (worst 0.965)." in text
+    assert "met: ≥ 2x closer than the best constant (worst 2.7x); validation R² ≥ 0.9 (0.900)" in text

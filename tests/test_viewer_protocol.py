@@ -505,7 +505,7 @@ def test_server_binds_to_loopback_by_default(monkeypatch):
     ap = argparse.ArgumentParser()
     server.register(ap.add_subparsers(dest="command"))
     args = ap.parse_args(["view"])
-    assert (args.host, args.port, args.scene, args.model) == ("127.0.0.1", 8765, "pool_mouse", None)
+    assert (args.host, args.port, args.scene, args.model) == ("127.0.0.1", 8765, "pool_mouse", "default")
 
 
 def test_unknown_scene_or_model_path_fails_at_startup(tmp_path):
@@ -542,6 +542,33 @@ def test_isotrack_view_runs_pbf_unless_told_otherwise():
     import inspect
 
     assert inspect.signature(server.serve).parameters["solver"].default == "pbf"
+
+
+def test_isotrack_view_starts_with_the_built_in_learned_surface(caplog):
+    # `isotrack view` draws the built-in model unless told another or 'none'; under PBF (the
+    # viewer's solver) a WCSPH-trained model is noted in the server's log, not warned about.
+    import asyncio
+    import logging
+
+    from isotrack.cli import build_parser
+    from isotrack.viewer import server
+
+    ap = build_parser()
+    for cmd in ("view", "view-measure"):
+        assert server.model_arg(ap.parse_args([cmd]).model) == isotrack.DEFAULT_MODEL
+        assert server.model_arg(ap.parse_args([cmd, "--model", "none"]).model) is None
+        assert server.model_arg(ap.parse_args([cmd, "--model", "m.safetensors"]).model) == Path("m.safetensors")
+    cat = server.Catalog("dam_break", server.model_arg("default"), None, 0.05, solver="pbf")
+    loop = asyncio.new_event_loop()
+    try:
+        s = server.Session(cat, loop)
+        s._load_scene()
+        with caplog.at_level(logging.WARNING, logger="isotrack.viewer"):
+            f = protocol.decode_frame(s._frame(0.0))
+    finally:
+        loop.close()
+    assert cat.start_model == "surface" and f.flags & protocol.FLAG_HAS_MODEL and f.learned_lines
+    assert any("trained on frames of the wcsph solver" in r.getMessage() for r in caplog.records)
 
 
 def test_a_surface_model_streams_frames_with_its_isolines_in_metres():

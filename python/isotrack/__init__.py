@@ -29,6 +29,7 @@ __all__ = [
     "Tracker",
     "builtin_names",
     "constant_model",
+    "default_model",
     "isolines",
     "load_model",
     "neighborhood_features",
@@ -277,6 +278,19 @@ def load_model(path: str | Path) -> Model:
     if not p.is_file():
         raise FileNotFoundError(f"model file not found: {p}")
     return Model(_core.Model.from_bytes(p.read_bytes()), p)
+
+
+#: The built-in model (design.md §12): the learned surface — twelve invariant features →
+#: s_i / d → the splat — the full study's seed-0 model (docs/results/full/surface/models/
+#: surface.safetensors, byte for byte; a test keeps the two equal), trained on the `train`
+#: scene's WCSPH frames at d = 0.02 m and usable at any spacing.
+DEFAULT_MODEL = Path(__file__).parent / "data" / "surface.safetensors"
+
+
+def default_model() -> Model:
+    """The built-in learned-surface model (`DEFAULT_MODEL`): what `track`, `isotrack view`
+    and `isotrack_model_load_default` in the C ABI use unless given another."""
+    return load_model(DEFAULT_MODEL)
 
 
 from .baselines import constant_model  # noqa: E402  (built on Model above)

@@ -45,13 +45,13 @@ FEATURE_NAMES: tuple[str, ...] = ("x", "y", "p", "rho", "N")
 #: The presets: which features and which target a dataset holds (design.md §12).
 #: ``paper``: the paper's five features and φ_i in metres; ``surface``: the invariant
 #: neighbourhood features (``isotrack_core::features``) and the signed distance to the
-#: Zhu–Bridson isoline in units of d, ``s_i / d``. The default stays ``paper`` until
-#: `evaluate` and `reproduce` score surface models (issue 17, in progress).
+#: Zhu–Bridson isoline in units of d, ``s_i / d`` — the default (the pipeline the product
+#: draws); the reproduction of the paper asks for ``paper``.
 PRESETS: dict[str, dict[str, Any]] = {
     "surface": {"feature_set": "invariant", "target": "surface_distance", "units": "d"},
     "paper": {"feature_set": "paper", "target": "phi_zb", "units": "m"},
 }
-DEFAULT_PRESET = "paper"
+DEFAULT_PRESET = "surface"
 REQUIRED_DATASETS = ("positions", "density", "pressure", "neighbors", "phi")
 REQUIRED_ATTRS = ("scene", "frames_completed")
 OUTPUT_DATASETS = ("features", "target", "scene_index", "frame", "particle", "split")

@@ -37,7 +37,9 @@ def run_demo(args) -> int:
 
         report = reproduce(out / "report", preset="quick")
         print(f"\nreport: {report}  (open {report.with_suffix('.html')} in a browser)")
-    print("\nstart the interactive viewer with:\n  .venv/bin/isotrack view --scene pool_mouse "
+    print("\nstart the interactive viewer (the built-in learned surface) with:\n"
+          "  .venv/bin/isotrack view --scene pool_mouse\n"
+          "or with the paper's model of this reproduction:\n  .venv/bin/isotrack view --scene pool_mouse "
           f"--model {out / 'report' / 'models' / 'proposed.safetensors'}")
     return 0
 

@@ -2,7 +2,9 @@
 
 No PyTorch needed. :func:`feature_study` writes into ``out_dir``:
 
-* ``correlation.csv``  - 6x6 Pearson matrix of x, y, p, rho, N, phi (header row + column)
+* ``correlation.csv``  - Pearson matrix of the dataset's features and its target (header row +
+  column): x, y, p, rho, N, phi for the paper preset, the twelve invariant features and s/d
+  for the surface preset
 * ``correlation.png``  - annotated heat map (matplotlib, Agg backend)
 * ``summary.csv`` and ``summary.md`` - count, mean, std, min, p1, p5, p25, p50, p75, p95,
   p99, max per column (units: x, y, phi in m; p as the solver's pressure; rho kg/m^2 in
@@ -21,7 +23,6 @@ import numpy as np
 
 from .dataset import FEATURE_NAMES, _open_dataset
 
-COLUMNS: tuple[str, ...] = (*FEATURE_NAMES, "phi")
 LABELS = {
     "x": "X_position",
     "y": "Y_position",
@@ -29,10 +30,13 @@ LABELS = {
     "rho": "Density",
     "N": "Neighbors",
     "phi": "Level set",
+    "s/d": "Surface distance (d)",
 }
+#: The target's column name, by the dataset's `target_name`.
+TARGET_COLUMNS = {"phi_zb": "phi", "surface_distance": "s/d"}
 PERCENTILES = (1, 5, 25, 50, 75, 95, 99)
 
-__all__ = ["COLUMNS", "correlation_matrix", "feature_study", "summary_statistics"]
+__all__ = ["correlation_matrix", "feature_study", "summary_statistics"]
 
 
 def correlation_matrix(data: np.ndarray) -> np.ndarray:
@@ -110,18 +114,24 @@ def feature_study(
     max_rows: int | None = None,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """Correlation matrix and summary statistics of x, y, p, rho, N and phi.
+    """Correlation matrix and summary statistics of the dataset's features and target (x, y,
+    p, rho, N and phi for the paper preset; the invariant features and s/d for the surface one).
 
     ``split``: ``"all"``, ``"train"`` or ``"validation"`` rows. ``max_rows`` subsamples
-    (seeded) for speed. Returns ``{"columns", "matrix" (6, 6) ndarray, "summary" (list of
+    (seeded) for speed. Returns ``{"columns", "matrix" (c, c) ndarray, "summary" (list of
     dicts), "rows", "files" (name -> path)}``.
     """
+    import json
+
     if split not in ("all", "train", "validation"):
         raise ValueError(f"split must be 'all', 'train' or 'validation', got {split!r}")
     with _open_dataset(dataset_path) as fh:
         X = np.asarray(fh["features"][:], dtype=np.float64)
         y = np.asarray(fh["target"][:], dtype=np.float64)
         s = np.asarray(fh["split"][:])
+        names = json.loads(fh.attrs["feature_names"]) if "feature_names" in fh.attrs else list(FEATURE_NAMES)
+        target = TARGET_COLUMNS.get(str(fh.attrs.get("target_name", "phi_zb")), "target")
+    columns = (*names, target)
     if split != "all":
         keep = s == (1 if split == "validation" else 0)
         X, y = X[keep], y[keep]
@@ -132,7 +142,7 @@ def feature_study(
         X, y = X[idx], y[idx]
     data = np.column_stack([X, y])
     corr = correlation_matrix(data)
-    summary = summary_statistics(data, COLUMNS)
+    summary = summary_statistics(data, columns)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {
@@ -143,12 +153,12 @@ def feature_study(
     }
     with open(files["correlation_csv"], "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["", *COLUMNS])
-        for name, row in zip(COLUMNS, corr, strict=True):
+        w.writerow(["", *columns])
+        for name, row in zip(columns, corr, strict=True):
             w.writerow([name, *(f"{v:.6f}" for v in row)])
     _heatmap(
         corr,
-        [LABELS[c] for c in COLUMNS],
+        [LABELS.get(c, c) for c in columns],
         files["correlation_png"],
         f"Correlation of input features ({data.shape[0]} particles)",
     )
@@ -176,14 +186,14 @@ def feature_study(
         "",
         "## Pearson correlation",
         "",
-        "| | " + " | ".join(COLUMNS) + " |",
-        "|---" * (len(COLUMNS) + 1) + "|",
+        "| | " + " | ".join(columns) + " |",
+        "|---" * (len(columns) + 1) + "|",
     ]
-    for name, r in zip(COLUMNS, corr, strict=True):
+    for name, r in zip(columns, corr, strict=True):
         lines.append(f"| {name} | " + " | ".join(f"{v:.3f}" for v in r) + " |")
     files["summary_md"].write_text("\n".join(lines) + "\n")
     return {
-        "columns": list(COLUMNS),
+        "columns": list(columns),
         "matrix": corr,
         "summary": summary,
         "rows": int(data.shape[0]),

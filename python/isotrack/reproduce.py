@@ -138,7 +138,7 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
     data = out / "data" / "train.h5"
     data.parent.mkdir(exist_ok=True)
     if not _done(data):
-        build_dataset([train_run], data, split="blocks", seed=0,
+        build_dataset([train_run], data, split="blocks", seed=0, preset="paper",
                       block_frames=max(2, min(50, P.train_frames // 10)))
     info = dataset_info(data)
 
@@ -643,7 +643,8 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
     surface = out / "surface" / "summary.md"
     if surface.exists():
         body = surface.read_text().split("\n", 1)[1]  # its own title becomes a section
-        md += ["## The learned surface (the new pipeline, design.md §12; not yet the default)", "",
+        md += ["## The learned surface (the default pipeline of the viewer, `track` and the C ABI; "
+               "design.md §12)", "",
                "Claim (issue 17): from invariant neighbourhood features a network predicts each "
                "particle's distance to the surface, and the union of discs it implies draws the "
                "surface — closer than the best constant, at any spacing.", body.strip(), ""]

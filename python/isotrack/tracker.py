@@ -202,7 +202,13 @@ def ground_truth_isolines(frame, dx_factor: float = DX_FACTOR) -> list[np.ndarra
     return Tracker(frame.params, dx_factor=dx_factor).frame(frame, phi=False).truth
 
 
-def track(frame, model, dx_factor: float = DX_FACTOR) -> list[np.ndarray]:
-    """Learned isolines of a frame: φ̂ = model(features) → M (offset c) → marching squares.
-    `model` is an `isotrack.Model` (a trained file, or `isotrack.constant_model`)."""
+def track(frame, model=None, dx_factor: float = DX_FACTOR) -> list[np.ndarray]:
+    """Learned isolines of a frame: the model's per-particle values → its reconstruction →
+    marching squares. `model` is an `isotrack.Model` (a trained file, or
+    `isotrack.constant_model`); by default the built-in learned surface
+    (`isotrack.default_model()`: invariant features → s_i / d → the splat)."""
+    if model is None:
+        from . import default_model
+
+        model = default_model()
     return Tracker(frame.params, model, dx_factor).frame(frame, phi=False, truth=False).learned

@@ -148,6 +148,18 @@ IsotrackStatus isotrack_model_load_file(const char *path, IsotrackModel **out);
 IsotrackStatus isotrack_model_load_buffer(const uint8_t *data, size_t len, IsotrackModel **out);
 
 /**
+ * Loads the built-in model: the learned surface (twelve invariant features → each
+ * particle's signed distance to the surface in units of d → the splat), trained on the
+ * `train` scene's WCSPH frames at d = 0.02 m and usable at any spacing; draw it with a
+ * tracker from isotrack_tracker_new_for_spacing(). `*out` as for
+ * isotrack_model_load_file(). Errors: ISOTRACK_ERR_NULL_POINTER.
+ *
+ * # Safety
+ * `out` must be writable.
+ */
+IsotrackStatus isotrack_model_load_default(IsotrackModel **out);
+
+/**
  * Releases a model (NULL is ignored). Do not use the model afterwards.
  *
  * # Safety

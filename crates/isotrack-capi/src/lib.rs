@@ -304,6 +304,31 @@ pub unsafe extern "C" fn isotrack_model_load_buffer(
     })
 }
 
+/// The built-in model file: the learned surface (invariant features → s_i / d → the splat),
+/// the full study's seed-0 model, the same bytes as the Python package's `DEFAULT_MODEL`.
+const DEFAULT_MODEL: &[u8] = include_bytes!("../../../python/isotrack/data/surface.safetensors");
+
+/// Loads the built-in model: the learned surface (twelve invariant features → each
+/// particle's signed distance to the surface in units of d → the splat), trained on the
+/// `train` scene's WCSPH frames at d = 0.02 m and usable at any spacing; draw it with a
+/// tracker from isotrack_tracker_new_for_spacing(). `*out` as for
+/// isotrack_model_load_file(). Errors: ISOTRACK_ERR_NULL_POINTER.
+///
+/// # Safety
+/// `out` must be writable.
+#[no_mangle]
+pub unsafe extern "C" fn isotrack_model_load_default(out: *mut *mut IsotrackModel) -> IsotrackStatus {
+    guard(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        *out = std::ptr::null_mut();
+        let model = Model::from_bytes(DEFAULT_MODEL).map_err(core_err)?;
+        wrap_model(model, out);
+        Ok(())
+    })
+}
+
 /// Releases a model (NULL is ignored). Do not use the model afterwards.
 ///
 /// # Safety

@@ -5,22 +5,20 @@ headless Chromium (Playwright, /usr/bin/chromium by default) and reads `window.i
 over a window of wall-clock time. Prints, per resolution: particles, the FPS the page
 sustains (frames drawn per second), frames received per second, bytes per frame on the wire,
 the server's mean milliseconds per stage, the page's ms per draw and the draw-only ceiling
-(1000 / ms per draw). Without --model, a 5-64-32-1 model with random weights stands in (its
-predictions are meaningless; its inference and reconstruction cost are a trained model's).
-Needs the `dev` extra (playwright).
+(1000 / ms per draw). The model is `isotrack view`'s: the built-in learned surface unless
+--model names another ('none': the ground truth alone). Needs the `dev` extra (playwright).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from .server import SOLVER_CHOICES, VIEWER_SOLVER, BackgroundServer, create_app, solver_arg
+from .server import SOLVER_CHOICES, VIEWER_SOLVER, BackgroundServer, create_app, model_arg, solver_arg
 
 CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu",
                  "--disable-background-networking", "--disable-component-update",
@@ -28,26 +26,7 @@ CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu",
 STAGES = ["simulation", "inference", "reconstruction", "contouring", "ground truth", "encode"]
 
 
-def random_model(path: Path, seed: int = 0) -> Path:
-    """A `proposed` (5-64-32-1) model file with random weights, for timing only."""
-    from isotrack.modelfile import save_model
-
-    rng = np.random.default_rng(seed)
-    sizes = [5, 64, 32, 1]
-    tensors = {}
-    for k in range(3):
-        tensors[f"layers.{k}.weight"] = rng.normal(0, 1 / math.sqrt(sizes[k]),
-                                                   (sizes[k + 1], sizes[k]))
-        tensors[f"layers.{k}.bias"] = np.zeros(sizes[k + 1])
-    return save_model(
-        path, "proposed", tensors, layers=sizes, activation="leaky_relu", negative_slope=0.01,
-        features=["x", "y", "p", "rho", "N"], feature_mean=[1.0, 0.3, 0.0, 1000.0, 15.0],
-        feature_std=[0.5, 0.2, 50.0, 30.0, 5.0], target_mean=-0.009, target_std=0.002,
-        offset_c=0.0, training={"note": "random weights, for timing"},
-    )
-
-
-def measure_one(browser, scene: str, spacing: float | None, model: Path, seconds: float,
+def measure_one(browser, scene: str, spacing: float | None, model: Path | None, seconds: float,
                 warmup: float, solver: str | None = None) -> dict:
     app = create_app(scene, model=model, spacing=spacing, solver=solver)
     with BackgroundServer(app) as srv:
@@ -88,8 +67,9 @@ def register(subparsers) -> None:
     p.add_argument("--scene", default="pool_mouse")
     p.add_argument("--spacings", type=spacing_list, default=f"default,{0.02 / math.sqrt(7):.6f}",
                    help="comma-separated particle spacings in metres ('default': the scene's)")
-    p.add_argument("--model", type=Path, default=None,
-                   help="model file (default: random 5-64-32-1)")
+    p.add_argument("--model", default="default",
+                   help="model file; 'default' (the default): the built-in learned surface, as `isotrack "
+                        "view`; 'none': no model")
     p.add_argument("--seconds", type=positive_float, default=8.0,
                    help="measuring window per resolution")
     p.add_argument("--warmup", type=positive_float, default=2.0, help="seconds before measuring")
@@ -105,8 +85,8 @@ def measure(args) -> int:
 
     spacings = args.spacings
     rows = []
-    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
-        model = args.model or random_model(Path(tmp) / "random_proposed.safetensors")
+    model = model_arg(args.model)
+    with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=args.chromium, args=CHROMIUM_ARGS)
         try:
             for sp in spacings:

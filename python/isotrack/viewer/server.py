@@ -221,11 +221,21 @@ class Session:
 
     def _tracker(self):
         """The tracker of the current scene and model (the one pipeline, design.md §1)."""
+        import warnings
+
         from isotrack import Tracker
+        from isotrack.tracker import SolverMismatchWarning
 
         tr = self._trackers.get(self.model_name)
         if tr is None:
-            tr = Tracker(self.sim.params, self.catalog.models.get(self.model_name))
+            # A model trained on another solver's frames still draws (the built-in one on PBF
+            # frames: 0.13–0.14 d from the truth against 0.12–0.13 on WCSPH's, design.md §12):
+            # say so in the server's log, not as a Python warning.
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", SolverMismatchWarning)
+                tr = Tracker(self.sim.params, self.catalog.models.get(self.model_name))
+            for w in caught:
+                log.warning("model %s: %s", self.model_name, w.message)
             self._trackers[self.model_name] = tr
         return tr
 
@@ -629,8 +639,9 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("view", help="interactive viewer in the browser (SPH + isolines)")
     p.add_argument("--scene", default="pool_mouse",
                    help="built-in scene name or scene TOML path (default pool_mouse)")
-    p.add_argument("--model", type=Path, default=None,
-                   help="model file (.safetensors) to start with")
+    p.add_argument("--model", default="default",
+                   help="model file (.safetensors) to start with; 'default' (the default): the built-in "
+                        "learned surface (isotrack.DEFAULT_MODEL); 'none': the ground truth alone")
     p.add_argument("--models-dir", type=Path, default=None,
                    help="directory of model files the page may choose from")
     p.add_argument("--spacing", type=positive_float, default=None,
@@ -648,9 +659,18 @@ def solver_arg(choice: str) -> str | None:
     return None if choice == "scene" else choice
 
 
+def model_arg(choice: str) -> Path | None:
+    """The `--model` choice as a path: 'default' → the built-in model, 'none' → None."""
+    from isotrack import DEFAULT_MODEL
+
+    if choice == "default":
+        return DEFAULT_MODEL
+    return None if choice == "none" else Path(choice)
+
+
 def _cmd_view(args) -> int:
     if args.port > 65535:
         raise ValueError(f"port must be at most 65535, got {args.port}")
-    serve(args.scene, args.model, host=args.host, port=args.port, models_dir=args.models_dir,
+    serve(args.scene, model_arg(args.model), host=args.host, port=args.port, models_dir=args.models_dir,
           spacing=args.spacing, solver=solver_arg(args.solver))
     return 0
