@@ -81,6 +81,14 @@ def section(src: Path, cmd: str) -> str:
           + f"; the exact target through the same splat gives {de:.3f} d, so the model is "
           f"{dm / de:.1f}x short of what the pipeline allows.** Accuracy targets of the issue met: "
           + ("; ".join(met) or "none") + ". Missed: " + ("; ".join(missed) or "none") + ".", ""]
+    other = s.get("other_solver_rows") or []
+    if other:
+        solver, sp = other[0]["solver"], other[0]["spacing"]
+        om = np.mean([r["mean_dist_mean_d"] for r in other if r["model"].startswith("surface#")])
+        oc = np.mean([r["mean_dist_mean_d"] for r in other if r["model"] == "constant"])
+        L += [f"On {solver.upper()} frames (the viewer's solver) at d = {sp:g} m the same WCSPH-trained model's "
+              f"isolines are {om:.3f} d from the truth (WCSPH frames: {np.mean(per_seed('mean_dist_mean_d', sp)):.3f} "
+              f"d; the constant {oc:.3f} d).", ""]
     return "\n".join(L) + "\n"
 
 

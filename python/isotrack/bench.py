@@ -102,6 +102,26 @@ def timeit(fn, repeats: int, min_sample: float = 0.004) -> float:
     return float(np.median(samples))
 
 
+def timeit_side_by_side(fns: dict, repeats: int, min_sample: float = 0.004) -> dict[str, float]:
+    """As :func:`timeit` for several functions, their samples taken in turn (A, B, C, A, B,
+    C, ...), so a drift of the machine's speed falls on all of them alike: the medians of
+    the ratios between them are what a side-by-side comparison needs."""
+    inner = {}
+    for name, fn in fns.items():
+        fn()  # warm
+        t0 = time.perf_counter()
+        fn()
+        inner[name] = max(1, int(min_sample / max(time.perf_counter() - t0, 1e-7)))
+    samples: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(max(1, repeats)):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(inner[name]):
+                fn()
+            samples[name].append((time.perf_counter() - t0) / inner[name])
+    return {name: float(np.median(v)) for name, v in samples.items()}
+
+
 def dam_break(n: int, seed: int = 0):
     """A dam-break simulation with about ``n`` particles (by the spacing override)."""
     from . import Simulation
@@ -632,10 +652,11 @@ def bench_surface(model_path: Path, sizes, repeats: int) -> list[dict]:
 
         whole = tr.frame(sim, phi=False, truth=False, fields=True)
         whole_lines = isotrack.isolines(whole.learned_field, origin, dx)
+        t = timeit_side_by_side({"learned": learned,
+                                 "zb_full": lambda: tr.frame(sim, phi=False, learned=False),
+                                 "zb_narrowband": zb_narrowband}, repeats)
         row = {"n": len(pos), "nodes": shape[0] * shape[1],
-               "learned_s": timeit(learned, repeats),
-               "zb_full_s": timeit(lambda: tr.frame(sim, phi=False, learned=False), repeats),
-               "zb_narrowband_s": timeit(zb_narrowband, repeats),
+               "learned_s": t["learned"], "zb_full_s": t["zb_full"], "zb_narrowband_s": t["zb_narrowband"],
                "band_vs_whole_field_hausdorff_d": isoline_distance(out.learned, whole_lines, p.d)[1],
                "deep_frac": float(np.mean(np.asarray(sim.neighbors) >= 18)),
                "model_mean_dist_d": isoline_distance(out.learned, truth, p.d)[0],

@@ -214,17 +214,20 @@ def run_kernel(f) -> str:
 
 
 def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: int = 0,
-               kernel: str | None = None, spacing: float | None = None) -> Path:
+               kernel: str | None = None, spacing: float | None = None, solver: str | None = None) -> Path:
     """The simulation file of a scene, simulated (or resumed) when missing or incomplete;
-    re-simulated when it was made with another kernel than `kernel` (when given) or by an
-    isotrack with another run-file format."""
+    re-simulated when it was made with another kernel than `kernel` or another solver than
+    `solver` (when given) or by an isotrack with another run-file format."""
     runs_dir.mkdir(parents=True, exist_ok=True)
     path = runs_dir / f"{Path(scene).stem}.h5"
     if path.exists():
         force = False
         try:
             with open_run(path) as f:
-                force = (kernel is not None and run_kernel(f) != kernel) or int(
+                made_by = f.attrs.get("solver", "wcsph")
+                made_by = made_by.decode() if isinstance(made_by, bytes) else str(made_by)
+                force = (kernel is not None and run_kernel(f) != kernel) or (
+                    solver is not None and made_by != solver) or int(
                     f.attrs.get("format_version", 0)) != RUN_FORMAT_VERSION
                 if not force and int(f.attrs["frames_completed"]) >= frames and int(
                         f.attrs["frames"]) == frames:
@@ -232,10 +235,10 @@ def ensure_run(scene: str, runs_dir: Path, frames: int, progress: bool, seed: in
         except ValueError:
             pass
         simulate_to_h5(scene, path, frames=frames, seed=seed, resume=not force, force=force,
-                       progress=progress, kernel=kernel, spacing=spacing)
+                       progress=progress, kernel=kernel, spacing=spacing, solver=solver)
         return path
     return simulate_to_h5(scene, path, frames=frames, seed=seed, progress=progress, kernel=kernel,
-                          spacing=spacing)
+                          spacing=spacing, solver=solver)
 
 
 def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: int,

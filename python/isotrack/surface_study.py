@@ -7,12 +7,15 @@ on every test scene at three spacings, beside its baselines through the same pip
 * the model over seeds (mean and min–max).
 
 It runs the default physics (Wendland kernels, WCSPH), not the paper study's Müller solver,
-and writes ``<out>/surface/``: ``summary.json``, ``summary.md`` and the model files.
+and scores the same models on frames of position-based fluids (the viewer's solver) at the
+training spacing beside it; writes ``<out>/surface/``: ``summary.json``, ``summary.md`` and
+the model files.
 """
 
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,10 +23,13 @@ import numpy as np
 from .atomic import atomic_write_text
 from .baselines import CONSTANT, EXACT
 from .scenes import TEST_SCENES
+from .tracker import SolverMismatchWarning
 
 #: The spacings every test scene is scored at (m): 0.7x, 1x and 1.4x the training spacing.
 SPACINGS = (0.014, 0.02, 0.028)
 MODEL = "surface"
+#: The other solver scored (the viewer's), at the training spacing.
+OTHER_SOLVER, OTHER_SPACING = "pbf", 0.02
 #: The surface model trains at lr 1e-3 with the surface preset's schedule and loss
 #: (`train.PRESET_TRAINING`) for a third of the preset's MLP epochs: on the full study's data
 #: 40 such epochs (0.119 d) beat 200 at the paper's constant 1e-4 (0.122 d).
@@ -97,8 +103,19 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
                 rows.append({"spacing": spacing, **r})
             if progress:
                 print(f"   surface: {scene} at d = {spacing:g} m")
+    other_rows = []
+    for scene in TEST_SCENES:
+        run = ensure_run(scene, runs / OTHER_SOLVER, P.test_frames, progress, kernel="wendland",
+                         spacing=OTHER_SPACING, solver=OTHER_SOLVER)
+        preds = [const, exact] + [model_predictor(f"{MODEL}#{s}", p) for s, p in models.items()]
+        with warnings.catch_warnings():  # trained on WCSPH frames, scored on these on purpose
+            warnings.simplefilter("ignore", SolverMismatchWarning)
+            for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
+                other_rows.append({"spacing": OTHER_SPACING, "solver": OTHER_SOLVER, **r})
+        if progress:
+            print(f"   surface: {scene} on {OTHER_SOLVER} frames")
     summary = {
-        "spacings": list(SPACINGS), "rows": rows,
+        "spacings": list(SPACINGS), "rows": rows, "other_solver_rows": other_rows,
         "r2_validation": [_r2(p, data) for p in models.values()],
         "baselines": {CONSTANT: {"value_d": const.value, "offset_c_d": const.offset_c},
                       EXACT: {"offset_c_d": exact.offset_c}},
@@ -160,5 +177,24 @@ def summary_markdown(s: dict) -> str:
             L.append(f"| {sp:g} | **mean** | {np.mean(allm):.3f} | "
                      f"{np.mean([r[metric] for r in rows if r['spacing'] == sp and r['model'] == CONSTANT]):.3f} | "
                      f"{np.mean([r[metric] for r in rows if r['spacing'] == sp and r['model'] == EXACT]):.3f} |")
+        L.append("")
+    other = s.get("other_solver_rows") or []
+    if other:
+        solver, sp = other[0]["solver"], other[0]["spacing"]
+        L += [f"## On {solver.upper()} frames (the viewer's solver), d = {sp:g} m", "",
+              f"The same models (trained on WCSPH frames) and baselines on {solver.upper()} runs of the test "
+              "scenes, beside their WCSPH scores at the same spacing.", "",
+              "| scene | isoline distance (d): model | WCSPH | constant | exact | IoU: model | WCSPH |",
+              "|---|---|---|---|---|---|---|"]
+        for scene in sorted({r["scene"] for r in other}):
+            here = [r for r in other if r["scene"] == scene]
+            base = [r for r in rows if r["spacing"] == sp and r["scene"] == scene]
+            by = {r["model"]: r for r in here}
+
+            def mod(rs, m):
+                return _spread([r[m] for r in rs if r["model"].startswith(MODEL)])
+            L.append(f"| {scene} | {mod(here, 'mean_dist_mean_d')} | {mod(base, 'mean_dist_mean_d')} | "
+                     f"{by[CONSTANT]['mean_dist_mean_d']:.3f} | {by[EXACT]['mean_dist_mean_d']:.3f} | "
+                     f"{mod(here, 'iou_mean')} | {mod(base, 'iou_mean')} |")
         L.append("")
     return "\n".join(L) + "\n"
