@@ -251,8 +251,10 @@
     }
     STAGE_LABELS.forEach((s, i) => { table.rows[i].cells[1].textContent = f.ms[i].toFixed(2); });
     const hasModel = (f.flags & FLAG_HAS_MODEL) !== 0;
-    $("s-rmse").textContent = hasModel && Number.isFinite(f.rmse)
-      ? `${(f.rmse * 1000).toFixed(3)} mm  (${(f.rmse / scene.d).toFixed(3)} d)` : "no model";
+    // A surface model predicts s_i / d, not φ_i: no RMSE between them (NaN on the wire).
+    $("s-rmse").textContent = !hasModel ? "no model"
+      : Number.isFinite(f.rmse) ? `${(f.rmse * 1000).toFixed(3)} mm  (${(f.rmse / scene.d).toFixed(3)} d)`
+      : "n/a (the model predicts the surface distance)";
   }
 
   // --- messages ---
