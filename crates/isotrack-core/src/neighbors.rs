@@ -178,10 +178,19 @@ impl PointIndex {
     pub fn with_reach(points: &[[f64; 2]], radius: f64, reach: usize) -> Self {
         assert!((1..=2).contains(&reach), "reach {reach} is not 1 or 2");
         let (lo, hi) = bounds(points);
-        let mut grid = CellGrid::covering(lo, hi, radius / reach as f64);
+        let grid = CellGrid::covering(lo, hi, radius / reach as f64);
         let keys: Vec<u32> = points.iter().map(|p| grid.cell_of(p[0], p[1]) as u32).collect();
-        let mut order = Vec::new();
-        grid.sort(&keys, &mut order);
+        Self::sorted(grid, points, None, &keys, reach)
+    }
+
+    /// The points `ids` (every point when `None`) with cell keys `keys`, sorted into `grid`.
+    fn sorted(mut grid: CellGrid, points: &[[f64; 2]], ids: Option<&[u32]>, keys: &[u32], reach: usize) -> Self {
+        let mut slots = Vec::new();
+        grid.sort(keys, &mut slots);
+        let order: Vec<u32> = match ids {
+            Some(ids) => slots.iter().map(|&s| ids[s as usize]).collect(),
+            None => slots,
+        };
         let sorted = order.iter().map(|&i| points[i as usize]).collect();
         PointIndex {
             grid,
@@ -200,7 +209,7 @@ impl PointIndex {
     pub fn around(points: &[[f64; 2]], radius: f64, reach: usize, centres: &[u32]) -> Self {
         assert!((1..=2).contains(&reach), "reach {reach} is not 1 or 2");
         let (lo, hi) = bounds(points);
-        let mut grid = CellGrid::covering(lo, hi, radius / reach as f64);
+        let grid = CellGrid::covering(lo, hi, radius / reach as f64);
         let (nx, ny) = (grid.nx, grid.ny);
         let mut near = vec![false; nx * ny];
         for &c in centres {
@@ -233,16 +242,7 @@ impl PointIndex {
             .collect();
         let picked: Vec<u32> = chunks.iter().flat_map(|c| c.0.iter().copied()).collect();
         let keys: Vec<u32> = chunks.iter().flat_map(|c| c.1.iter().copied()).collect();
-        let mut slots = Vec::new();
-        grid.sort(&keys, &mut slots);
-        let order: Vec<u32> = slots.iter().map(|&s| picked[s as usize]).collect();
-        let sorted = order.iter().map(|&i| points[i as usize]).collect();
-        PointIndex {
-            grid,
-            sorted,
-            order,
-            reach,
-        }
+        Self::sorted(grid, points, Some(&picked), &keys, reach)
     }
 
     /// Calls `f(input_index, squared_distance)` for every point with `|p − q| < radius`.
