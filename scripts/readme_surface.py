@@ -42,7 +42,8 @@ def section(src: Path, cmd: str) -> str:
          f"`{cmd}` — the new pipeline: {len(feats)} translation- and scale-invariant neighbourhood "
          f"features → a {len(feats)}-64-32-1 network ({t.get('epochs')} epochs, lr {t.get('lr')} "
          f"{t.get('schedule')}, loss weighted toward the surface) → each particle's signed distance "
-         "to the surface s_i / d → the splat (a union of discs) → isolines; trained on `train` at "
+         "to the surface s_i / d → the splat (a union of discs) → isolines; trained on "
+         + ", ".join(f"`{x}`" for x in t.get("dataset_scenes") or ["train"]) + " at "
          "d = 0.02 m, scored on every test scene at three spacings beside the best constant and the "
          f"exact target through the same splat ({seeds} seeds, mean [min–max]; every "
          f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames). "
@@ -76,8 +77,8 @@ def section(src: Path, cmd: str) -> str:
               (f"validation R² ≥ 0.9 ({min(r2):.3f})", min(r2) >= 0.9)]
     met = [c for c, ok in checks if ok]
     missed = [c for c, ok in checks if not ok]
-    L += ["", f"Validation R² of s_i / d (the particles without a full neighbourhood, the only ones the "
-          f"tracker asks the model about): {np.mean(r2):.3f} [{min(r2):.3f}–{max(r2):.3f}]. " + verdict
+    L += ["", f"Validation R² of s_i / d (the particles the tracker asks the model about: "
+          f"those not deep, design.md §12): {np.mean(r2):.3f} [{min(r2):.3f}–{max(r2):.3f}]. " + verdict
           + f"; the exact target through the same splat gives {de:.3f} d, so the model is "
           f"{dm / de:.1f}x short of what the pipeline allows.** Accuracy targets of the issue met: "
           + ("; ".join(met) or "none") + ". Missed: " + ("; ".join(missed) or "none") + ".", ""]

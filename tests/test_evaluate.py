@@ -112,6 +112,9 @@ def test_tiny_reproduce_produces_every_artifact(tmp_path):
     assert "## On PBF frames (the viewer's solver), d = 0.02 m" in md
     model = isotrack.load_model(tmp_path / "surface" / "models" / "surface.safetensors")
     assert (model.target, model.feature_set) == ("surface_distance", "invariant")
+    # It trains on every training scene and on no test scene.
+    with h5py.File(tmp_path / "surface" / "data" / "train.h5") as f:
+        assert json.loads(f.attrs["scenes"]) == list(isotrack.scenes.TRAIN_SCENES)
     assert "The learned surface" in md
     # A second run resumes: nothing is redone and the report is rewritten.
     r2 = run_cli("reproduce", "--tiny", "--out", tmp_path, "--quiet", "--device", "cpu")

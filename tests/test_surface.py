@@ -98,10 +98,13 @@ def test_a_surface_model_draws_with_the_splat_and_a_paper_model_is_refused_there
     tr = isotrack.Tracker(frame.params, m)
     assert tr.method == "splat"
     out = tr.frame(frame, phi=False, truth=False)
-    # Particles with a full fluid neighbourhood (20 at h = 2.8 d, less a margin of 2) skip the
-    # features and the model: they carry the clip. The others get the model's -1.
-    deep = np.asarray(frame.neighbors) >= 18
-    assert 0 < deep.sum() < len(frame)
+    # Particles with a full fluid neighbourhood (20 at h = 2.8 d, less a margin of 2) and none
+    # but full ones within 1.5 d skip the features and the model: they carry the clip. The
+    # others get the model's -1.
+    full = np.asarray(frame.neighbors) >= 18
+    deep = ~_core.asked_particles(frame.positions.astype(np.float64), np.asarray(frame.neighbors, np.int32),
+                                  frame.params.d, frame.params.h)
+    assert 0 < deep.sum() < full.sum() and not (deep & ~full).any()
     np.testing.assert_array_equal(out.phi_hat, np.where(deep, -_core.SURFACE_CLIP, -1.0))
     same = tr.frame(frame, phi=False, truth=False, phi_hat=out.phi_hat, offset_c=0.0).learned
     assert len(out.learned) == len(same) > 0
@@ -198,3 +201,18 @@ def test_the_readme_section_states_the_summary_it_is_given(tmp_path):
     assert "Missed: isoline distance ≤ 0.10 d at every spacing (worst 0.225 d); IoU ≥ 0.98 at every " \
            "spacing (worst 0.965)." in text
     assert "met: ≥ 2x closer than the best constant (worst 2.7x); validation R² ≥ 0.9 (0.900)" in text
+
+
+def test_the_band_draws_the_whole_fields_isolines_where_a_splash_pulls_rows_apart():
+    # Frame 30 of the bunny at d = 0.02 m: in the splash at the right wall rows of particles
+    # pull apart while every neighbourhood stays full, leaving nodes more than 1 d from every
+    # particle. The deep particles' cores (1.5 d) must cover them, or the whole field gets
+    # loops there that the band's tiles never visit (2.9 d from the band's lines at 1 d).
+    sim = isotrack.Simulation.from_scene("bunny", kernel="wendland")
+    sim.step_frame(30)
+    tr = isotrack.Tracker(sim.params, isotrack.default_model())
+    out = tr.frame(sim, phi=False, truth=False, fields=True)
+    origin, dx, _ = tr.grid
+    whole = isotrack.isolines(out.learned_field, origin, dx)
+    assert len(out.learned) == len(whole) > 0
+    assert isoline_distance(out.learned, whole, sim.params.d)[1] == 0.0

@@ -231,7 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--block-frames", type=positive_int, default=50)
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
                    help="features and target: 'paper' (x, y, p, rho, N -> phi_i, m) or 'surface' "
-                        "(invariant neighbourhood features -> signed distance to the surface, d)")
+                        "(invariant neighbourhood features -> signed distance to the surface, d; the "
+                        f"default: {DEFAULT_PRESET})")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--runs-dir", type=Path, default=None,
                    help="where the simulation files go (default: OUT's folder/runs)")

@@ -149,15 +149,20 @@ def _read_sim(path: Path) -> dict[str, Any]:
 
 
 def _surface_keep(path: Path, info: dict[str, Any]) -> np.ndarray:
-    """(F, N) bool: the particles without a full fluid neighbourhood (``N < lattice count −
-    DEEP_MARGIN``), the only ones a surface model is asked about."""
+    """(F, N) bool: the particles a surface model is asked about (``_core.asked_particles``:
+    a partial fluid neighbourhood, or a full one within ``ASK_REACH`` d of a partial one)."""
     from . import _core
 
     if info.get("d") is None or info.get("h") is None:
         raise ValueError(f"simulation file {path} lacks attribute(s) d/h (the surface preset needs them)")
-    full = _core.lattice_count(info["d"], info["h"]) - _core.DEEP_MARGIN
     with h5py.File(path, "r") as src:
-        return np.asarray(src["neighbors"][: info["frames"]]) < full
+        F = info["frames"]
+        return np.stack([
+            _core.asked_particles(np.asarray(src["positions"][k], dtype=np.float64),
+                                  np.ascontiguousarray(src["neighbors"][k], dtype=np.int32),
+                                  info["d"], info["h"])
+            for k in range(F)
+        ]) if F else np.zeros((0, info["n"]), bool)
 
 
 def _surface_rows(src: h5py.File, info: dict[str, Any], path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -234,8 +239,8 @@ def build_dataset(
     infos = [_read_sim(p) for p in paths]
     if len(infos) > np.iinfo(np.int16).max:
         raise ValueError("too many simulation files for an int16 scene_index")
-    # The surface preset keeps only the particles the tracker asks the model about: those
-    # without a full fluid neighbourhood (the tracker gives the others the clip).
+    # The surface preset keeps only the particles the tracker asks the model about
+    # (`_core.asked_particles`; the tracker gives the others the clip).
     keeps = [_surface_keep(p, info) if preset == "surface" else None for p, info in zip(paths, infos, strict=True)]
     sizes = [info["frames"] * info["n"] if k is None else int(k.sum()) for info, k in zip(infos, keeps, strict=True)]
     S = int(sum(sizes))

@@ -1,5 +1,5 @@
 """The learned-surface study (design.md §12): the new pipeline — invariant features →
-``s_i / d`` → the splat → isolines — trained on the ``train`` scene at one spacing and scored
+``s_i / d`` → the splat → isolines — trained on the training scenes at one spacing and scored
 on every test scene at three spacings, beside its baselines through the same pipeline:
 
 * ``constant``: the best constant ``s`` (mean target, offset fitted as the model's);
@@ -22,7 +22,7 @@ import numpy as np
 
 from .atomic import atomic_write_text
 from .baselines import CONSTANT, EXACT
-from .scenes import TEST_SCENES
+from .scenes import TEST_SCENES, TRAIN_SCENES, scene_text
 from .tracker import SolverMismatchWarning
 
 #: The spacings every test scene is scored at (m): 0.7x, 1x and 1.4x the training spacing.
@@ -34,6 +34,16 @@ OTHER_SOLVER, OTHER_SPACING = "pbf", 0.02
 #: (`train.PRESET_TRAINING`) for a third of the preset's MLP epochs: on the full study's data
 #: 40 such epochs (0.119 d) beat 200 at the paper's constant 1e-4 (0.122 d).
 LR = 1e-3
+
+
+def train_frames(scene: str, P) -> int:
+    """Frames simulated of a training scene: the preset's for the paper's `train`, at most the
+    scene's own for the others."""
+    import tomllib
+
+    if scene == "train":
+        return P.train_frames
+    return min(P.train_frames, int(tomllib.loads(scene_text(scene))["frames"]))
 
 
 def epochs_of(P) -> int:
@@ -71,15 +81,15 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
     sdir = Path(out) / "surface"
     runs = sdir / "runs"
     sdir.mkdir(parents=True, exist_ok=True)
-    train_run = ensure_run("train", runs, P.train_frames, progress, kernel="wendland")
+    train_runs = [ensure_run(s, runs, train_frames(s, P), progress, kernel="wendland") for s in TRAIN_SCENES]
     data = sdir / "data" / "train.h5"
     data.parent.mkdir(exist_ok=True)
     if not (data.exists() and data.stat().st_size):
-        build_dataset([train_run], data, split="blocks", seed=0, preset="surface",
+        build_dataset(train_runs, data, split="blocks", seed=0, preset="surface",
                       block_frames=max(2, min(50, P.train_frames // 10)))
     from .simulate import open_run
 
-    with open_run(train_run) as f:
+    with open_run(train_runs[0]) as f:
         d = float(f.attrs["d"])
     models = {}
     for seed in range(P.seeds):
@@ -90,9 +100,9 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
             train("proposed", data, path, epochs=epochs_of(P), lr=LR, device=device, progress=progress,
                   resume=True, seed=seed, max_samples=P.max_samples)
             pred = model_predictor(MODEL, path)
-            set_offset(path, fit_offset([train_run], pred.predict, d, P.offset_frames, target=pred.target))
+            set_offset(path, fit_offset(train_runs, pred.predict, d, P.offset_frames, target=pred.target))
         models[seed] = path
-    const, exact = fit_baselines([train_run], d, P.offset_frames, target="surface_distance")
+    const, exact = fit_baselines(train_runs, d, P.offset_frames, target="surface_distance")
     rows = []
     for spacing in SPACINGS:
         for scene in TEST_SCENES:
@@ -135,7 +145,8 @@ def _training(path: Path) -> dict:
 
     m = load_model(path)
     t = json.loads(m.metadata.get("training", "{}"))
-    return {"features": list(m.features), **{k: t.get(k) for k in ("epochs", "lr", "schedule", "surface_weighted")}}
+    return {"features": list(m.features),
+            **{k: t.get(k) for k in ("epochs", "lr", "schedule", "surface_weighted", "dataset_scenes")}}
 
 
 def _offset(path: Path) -> float:
@@ -160,7 +171,8 @@ def summary_markdown(s: dict) -> str:
     L = ["# The learned surface (invariant features → s_i / d → splat)", "",
          f"Model `{MODEL}` (the proposed arch, {len(feats)}-64-32-1, on the invariant features "
          f"{', '.join(feats)}; {t.get('epochs')} epochs, lr {t.get('lr')} {t.get('schedule')}, "
-         f"{'surface-weighted' if t.get('surface_weighted') else 'plain'} loss) trained on `train` at d = 0.02 m, {len(seeds)} seeds (mean [min–max]); scored on every "
+         f"{'surface-weighted' if t.get('surface_weighted') else 'plain'} loss) trained on "
+         f"{', '.join(f'`{x}`' for x in t.get('dataset_scenes') or ['train'])} at d = 0.02 m, {len(seeds)} seeds (mean [min–max]); scored on every "
          f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames of each test "
          "scene, beside the best constant and the exact target through the same splat.",
          "", f"Validation R² of s_i / d: {_spread(s['r2_validation'])}.", ""]

@@ -37,8 +37,14 @@ use wide::{f64x4, CmpLt};
 pub const S_CLIP: f64 = 3.5;
 /// Particles with `s ≥ −GATE` (units of d) are splatted exactly (the narrow band).
 pub const GATE: f64 = 2.0;
-/// Deeper particles are splatted within `CORE` (units of d) of themselves.
-pub const CORE: f64 = 1.0;
+/// Deeper particles are splatted within `CORE` (units of d) of themselves. At 1 d, spots
+/// inside the fluid farther than 1 d from every particle (rows pulled apart in a splash,
+/// the neighbourhoods still full) became small loops of the whole field that the band's
+/// tiles never visit (the bunny at d = 0.014 and 0.02 m); at 1.5 d the band equals the whole
+/// field on every test scene at the study's spacings, and the isolines are no farther from
+/// the truth (0.086 / 0.081 / 0.089 d against 0.087 / 0.088 / 0.092 at d = 0.014 / 0.02 /
+/// 0.028 m, every 8th of the first 120 frames).
+pub const CORE: f64 = 1.5;
 /// The field is clamped at `+BAND` (units of d) outside.
 pub const BAND: f64 = 1.0;
 

@@ -13,14 +13,55 @@ use crate::error::{invalid, Result};
 use crate::features::{invariant_features, invariant_features_of, lattice_count, FeatureParams, INVARIANT_FEATURES};
 use crate::surface::{splat_grid, splat_isolines_checked, S_CLIP};
 
-/// How many neighbours below a full lattice's count a particle may miss and still be
-/// treated as deep (a particle one spacing below a flat surface misses 3 at `h = 2.8 d`).
+/// How many neighbours below a full lattice's count a particle may miss and still count
+/// as having a full fluid neighbourhood (a particle one spacing below a flat surface misses 3
+/// at `h = 2.8 d`).
 pub const DEEP_MARGIN: i32 = 2;
+/// A particle with a full neighbourhood within `ASK_REACH · d` of one without is still asked
+/// to a surface model: a full neighbourhood does not mean deep (such particles lie as little
+/// as 0.3 d below the surface in a disordered frame) and their discs fill the scallops
+/// between the shallow ones. Measured with the exact target on the five test scenes
+/// (d = 0.02 m, every 8th of the first 120 frames): the clip for every full neighbourhood
+/// moves the isolines 0.134 d from the truth, for those farther than 1.5 d from a partial
+/// one 0.055 (2.5 d: 0.052), the exact target everywhere 0.052.
+pub const ASK_REACH: f64 = 1.5;
 use crate::levelset::{self, check_positions, GridSpec, Method, Radius};
 use crate::model::Model;
 use crate::neighbors::PointIndex;
 use rayon::prelude::*;
 use std::time::Instant;
+
+/// Which particles a surface model is asked about (the rest are deep and carry the clip
+/// `−S_CLIP`): those with a partial fluid neighbourhood (`N < lattice count − DEEP_MARGIN`
+/// at support `h`; `neighbors` are the frame's counts) and those within `ASK_REACH · d` of
+/// one. The same rule picks a surface dataset's rows (`dataset --preset surface`).
+pub fn asked_particles(pos: &[[f64; 2]], neighbors: &[i32], d: f64, h: f64) -> Result<Vec<bool>> {
+    if neighbors.len() != pos.len() {
+        return Err(invalid(format!(
+            "{} neighbour counts for {} particles",
+            neighbors.len(),
+            pos.len()
+        )));
+    }
+    if !(d.is_finite() && d > 0.0 && h.is_finite() && h > 0.0) {
+        return Err(invalid(format!(
+            "d and h must be positive finite lengths, got {d} and {h}"
+        )));
+    }
+    check_positions(pos)?;
+    let full = lattice_count(d, h) - DEEP_MARGIN;
+    let mut asked: Vec<bool> = neighbors.iter().map(|&c| c < full).collect();
+    let partial: Vec<u32> = (0..asked.len() as u32).filter(|&i| asked[i as usize]).collect();
+    if partial.is_empty() || partial.len() == asked.len() {
+        return Ok(asked);
+    }
+    let reach = ASK_REACH * d;
+    let index = PointIndex::around(pos, reach, 1, &partial);
+    for &c in &partial {
+        index.for_each_within(pos[c as usize], reach, |j, _| asked[j] = true);
+    }
+    Ok(asked)
+}
 
 /// What a tracker needs to know once: the particle radius `r` and Zhu–Bridson radius `R`
 /// (m), the node grid of every field and the reconstruction of the learned values.
@@ -161,16 +202,14 @@ impl Tracker {
         Ok(Tracker { settings, model })
     }
 
-    /// For a model of the surface distance: which particles have a full fluid neighbourhood
-    /// (`N ≥ lattice count − DEEP_MARGIN`), at least `h − d` below any surface and so deeper
-    /// than the splat's gate; `None` for other models.
-    fn deep_particles(&self, m: &Model, p: &FrameParticles) -> Option<Vec<bool>> {
-        if m.target != "surface_distance" {
-            return None;
-        }
-        let fp = self.settings.features?;
-        let full = lattice_count(fp.d, fp.h) - DEEP_MARGIN;
-        Some(p.neighbors.iter().map(|&c| c >= full).collect())
+    /// For a model of the surface distance: the particles it is asked about
+    /// ([`asked_particles`]); `None` for other models (asked about every particle).
+    fn asked(&self, m: &Model, p: &FrameParticles, pos: &[[f64; 2]]) -> Result<Option<Vec<u32>>> {
+        let Some(fp) = self.settings.features.filter(|_| m.target == "surface_distance") else {
+            return Ok(None);
+        };
+        let asked = asked_particles(pos, p.neighbors, fp.d, fp.h)?;
+        Ok(Some((0..pos.len() as u32).filter(|&i| asked[i as usize]).collect()))
     }
 
     /// The model's inputs for a frame, row-major `(n, k)` in its feature order, for the
@@ -259,13 +298,10 @@ impl Tracker {
                         invalid("the learned stages need a model (the tracker has none) or given values")
                     })?;
                     let t = Instant::now();
-                    // A surface model skips the particles with a full fluid neighbourhood:
-                    // they are deeper than the splat's gate (module docs), so they carry
-                    // the clip without features or inference.
-                    let skip = self.deep_particles(m, p);
-                    let which: Option<Vec<u32>> = skip
-                        .as_ref()
-                        .map(|deep| (0..n as u32).filter(|&i| !deep[i as usize]).collect());
+                    // A surface model skips the deep particles (a full fluid neighbourhood
+                    // and none but full ones within `ASK_REACH`): they lie deeper than the
+                    // splat's gate, so they carry the clip without features or inference.
+                    let which = self.asked(m, p, &pos)?;
                     let x = self.model_inputs(m, p, &pos, which.as_deref())?;
                     out.times.features = t.elapsed().as_secs_f64();
                     let t = Instant::now();
@@ -555,5 +591,54 @@ mod tests {
         let mut s = settings();
         s.grid.nx = 0;
         assert!(Tracker::new(s, None).is_err());
+    }
+
+    #[test]
+    fn full_neighbourhoods_next_to_partial_ones_are_asked_and_the_rest_are_deep() {
+        // A pool of 40 x 20 on a square lattice: the true neighbour counts at h = 2.8 d, so
+        // the rows within 2 d of the walls and surface have partial neighbourhoods.
+        let d = 0.02;
+        let h = 2.8 * d;
+        let (nx, ny) = (40usize, 20usize);
+        let pos: Vec<[f64; 2]> = (0..nx * ny)
+            .map(|k| [(k % nx) as f64 * d, (k / nx) as f64 * d])
+            .collect();
+        let idx = PointIndex::new(&pos, h);
+        let nb: Vec<i32> = pos
+            .iter()
+            .map(|&q| {
+                let mut c = -1; // itself
+                idx.for_each_within(q, h, |_, _| c += 1);
+                c
+            })
+            .collect();
+        let asked = asked_particles(&pos, &nb, d, h).unwrap();
+        let full = lattice_count(d, h) - DEEP_MARGIN;
+        for (k, q) in pos.iter().enumerate() {
+            // Distance in spacings to the nearest particle with a partial neighbourhood.
+            let near = (0..pos.len())
+                .filter(|&j| nb[j] < full)
+                .map(|j| ((pos[j][0] - q[0]).powi(2) + (pos[j][1] - q[1]).powi(2)).sqrt() / d)
+                .fold(f64::INFINITY, f64::min);
+            assert_eq!(
+                asked[k],
+                near < ASK_REACH,
+                "particle {k} at {q:?}: {near} d from a partial one"
+            );
+        }
+        // Partial: the two rows and columns at each wall and the surface; asked besides: the
+        // ring one spacing inside them; deep: the rest.
+        let deep = asked.iter().filter(|&&a| !a).count();
+        assert_eq!(deep, (nx - 6) * (ny - 6));
+        assert!(asked_particles(&pos, &nb[1..], d, h)
+            .unwrap_err()
+            .to_string()
+            .contains("neighbour counts"));
+        let mut bad = pos.clone();
+        bad[5][0] = f64::NAN;
+        assert!(asked_particles(&bad, &nb, d, h)
+            .unwrap_err()
+            .to_string()
+            .contains("particle 5"));
     }
 }

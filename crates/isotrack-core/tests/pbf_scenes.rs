@@ -84,6 +84,8 @@ macro_rules! scene_test {
 }
 
 scene_test!(pbf_train_runs_with_a_drag, "train.toml");
+scene_test!(pbf_train_columns_runs_with_a_drag, "train_columns.toml");
+scene_test!(pbf_train_drops_runs_with_a_drag, "train_drops.toml");
 scene_test!(pbf_pool_mouse_runs_with_a_drag, "pool_mouse.toml");
 scene_test!(pbf_dam_break_runs_with_a_drag, "dam_break.toml");
 scene_test!(pbf_falling_water_runs_with_a_drag, "falling_water.toml");

@@ -40,6 +40,8 @@ macro_rules! scene_test {
 }
 
 scene_test!(train_runs_20000_steps_cleanly, "train.toml");
+scene_test!(train_columns_runs_20000_steps_cleanly, "train_columns.toml");
+scene_test!(train_drops_runs_20000_steps_cleanly, "train_drops.toml");
 scene_test!(pool_mouse_runs_20000_steps_cleanly, "pool_mouse.toml");
 scene_test!(dam_break_runs_20000_steps_cleanly, "dam_break.toml");
 scene_test!(falling_water_runs_20000_steps_cleanly, "falling_water.toml");

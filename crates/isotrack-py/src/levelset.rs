@@ -275,8 +275,24 @@ pub fn narrowband_isolines<'py>(
     Ok((lines, nb.tiles, nb.tiles_total, nb.nodes, nb.gated, nb.indexed))
 }
 
+/// Which particles a surface model is asked about (bool per particle; the rest are deep):
+/// `isotrack_core::tracker::asked_particles` of positions and the frame's neighbour counts.
+#[pyfunction]
+pub fn asked_particles<'py>(
+    py: Python<'py>,
+    positions: PyReadonlyArray2<'py, f64>,
+    neighbors: PyReadonlyArray1<'py, i32>,
+    d: f64,
+    h: f64,
+) -> PyResult<Bound<'py, PyArray1<bool>>> {
+    let pts = points_view(&positions)?;
+    let nb = neighbors.as_array().to_vec();
+    let out = py.detach(|| guard(|| isotrack_core::tracker::asked_particles(&pts, &nb, d, h)))?;
+    Ok(out.into_pyarray(py))
+}
+
 /// The fluid neighbour count of a particle deep in a full square lattice (spacing `d`,
-/// support `h`, m); the tracker treats `N ≥ lattice_count − DEEP_MARGIN` as deep.
+/// support `h`, m); `N ≥ lattice_count − DEEP_MARGIN` is a full neighbourhood (`asked_particles`).
 #[pyfunction]
 pub fn lattice_count(d: f64, h: f64) -> i32 {
     isotrack_core::features::lattice_count(d, h)

@@ -50,6 +50,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SURFACE_CLIP", isotrack_core::surface::S_CLIP)?;
     m.add("SURFACE_GATE", isotrack_core::surface::GATE)?;
     m.add("DEEP_MARGIN", isotrack_core::tracker::DEEP_MARGIN)?;
+    m.add("ASK_REACH", isotrack_core::tracker::ASK_REACH)?;
     m.add_class::<sph::Simulation>()?;
     m.add_class::<model::Model>()?;
     m.add_class::<tracker::Tracker>()?;
@@ -63,6 +64,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(levelset::surface_distance, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::invariant_features, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::lattice_count, m)?)?;
+    m.add_function(wrap_pyfunction!(levelset::asked_particles, m)?)?;
     m.add_function(wrap_pyfunction!(sph::_panic_for_tests, m)?)?;
     Ok(())
 }

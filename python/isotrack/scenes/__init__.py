@@ -7,7 +7,9 @@ from pathlib import Path
 SCENE_DIR = Path(__file__).parent
 #: Scenes used to evaluate models; never used for training.
 TEST_SCENES = ("pool_mouse", "dam_break", "falling_water", "bunny", "double_dam_break")
-TRAIN_SCENES = ("train",)
+#: `train` is the paper's; the learned surface (design.md §12) also trains on `train_columns`
+#: and `train_drops`, which start from unjittered lattices as the test scenes do.
+TRAIN_SCENES = ("train", "train_columns", "train_drops")
 
 
 #: The kernels of `[physics] kernel` (crates/isotrack-core/src/scene.rs): "wendland", the
