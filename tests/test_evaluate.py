@@ -61,6 +61,20 @@ def test_isoline_distance_and_iou_on_known_shapes():
     assert iou(f, f) == 1.0 and iou(f, -f) == 0.0
 
 
+def test_isoline_samples_keep_every_vertex_and_the_step_in_line_order():
+    from isotrack.metrics import _samples
+
+    lines = [np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), np.array([[5.0, 5.0]]),
+             np.array([[2.0, 0.0], [2.0, 0.05]])]
+    pts = _samples(lines, 0.1)
+    # 10 + 10 samples on the L and its end, the lone point, one sample and the end of the stub.
+    assert len(pts) == 21 + 1 + 2
+    assert np.array_equal(pts[[0, 10, 20, 21, 22, 23]], [[0, 0], [1, 0], [1, 1], [5, 5], [2, 0], [2, 0.05]])
+    assert np.all(np.linalg.norm(np.diff(pts[:21], axis=0), axis=1) <= 0.1 + 1e-12)
+    assert np.all((pts[:11, 1] == 0) & (pts[10:21, 0] == 1))
+    assert _samples([], 0.1).shape == (0, 2)
+
+
 def test_tiny_reproduce_produces_every_artifact(tmp_path):
     r = run_cli("reproduce", "--tiny", "--out", tmp_path, "--quiet", "--device", "cpu")
     assert r.returncode == 0, r.stderr

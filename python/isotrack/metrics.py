@@ -1,5 +1,6 @@
 """Evaluation metrics of design.md §2: RMSE, isoline distance (symmetric mean and Hausdorff,
-in units of d), inside-region IoU and flicker. numpy + scipy (cKDTree)."""
+in units of d), inside-region IoU and flicker. numpy; the nearest-sample distances in Rust
+(`_core.nearest_distances`, a grid search in parallel: the evaluation's hot loop)."""
 
 from __future__ import annotations
 
@@ -13,27 +14,35 @@ def rmse(phi: np.ndarray, phi_hat: np.ndarray) -> float:
 
 
 def _samples(lines, step: float) -> np.ndarray:
-    """Points along polylines, at most `step` apart."""
-    pts = []
-    for ln in lines:
-        ln = np.asarray(ln, np.float64)
-        if len(ln) == 1:
-            pts.append(ln)
-            continue
-        seg = np.diff(ln, axis=0)
-        lens = np.linalg.norm(seg, axis=1)
-        for a, s, L in zip(ln[:-1], seg, lens, strict=True):
-            k = max(1, int(np.ceil(L / step)))
-            t = np.arange(k)[:, None] / k
-            pts.append(a + t * s)
-        pts.append(ln[-1:])
-    return np.vstack(pts) if pts else np.zeros((0, 2))
+    """Points along polylines, at most `step` apart: each segment `a → b` gives
+    `a + (j / k)(b − a)`, `j = 0 … k − 1`, `k = max(1, ⌈|b − a| / step⌉)`, and each line its
+    last point (a one-point line gives its point)."""
+    lines = [np.asarray(ln, np.float64).reshape(-1, 2) for ln in lines]
+    lines = [ln for ln in lines if len(ln)]
+    if not lines:
+        return np.zeros((0, 2))
+    pts = np.concatenate(lines)
+    ends = np.cumsum([len(ln) for ln in lines]) - 1
+    # Segment starts: every point but each line's last.
+    first = np.ones(len(pts), bool)
+    first[ends] = False
+    start = pts[:-1][first[:-1]]
+    seg = pts[1:][first[:-1]] - start
+    k = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / step)).astype(np.int64)
+    which = np.repeat(np.arange(len(k)), k)
+    j = np.arange(len(which)) - np.repeat(np.cumsum(k) - k, k)
+    along = start[which] + (j / k[which])[:, None] * seg[which]
+    # Each line's samples, then its last point, in line order.
+    seg_line = np.searchsorted(ends, np.flatnonzero(first[:-1]))
+    sample_line = np.concatenate([seg_line[which], np.arange(len(lines))])
+    order = np.argsort(sample_line, kind="stable")
+    return np.concatenate([along, pts[ends]])[order]
 
 
 def isoline_distance(lines_a, lines_b, d: float, step: float | None = None) -> tuple[float, float]:
     """(symmetric mean closest-point distance, symmetric Hausdorff) between two sets of
     polylines, in units of d. Both empty: (0, 0); one empty: (inf, inf)."""
-    from scipy.spatial import cKDTree
+    from ._core import nearest_distances
 
     step = step or 0.1 * d
     a, b = _samples(lines_a, step), _samples(lines_b, step)
@@ -41,8 +50,8 @@ def isoline_distance(lines_a, lines_b, d: float, step: float | None = None) -> t
         return 0.0, 0.0
     if len(a) == 0 or len(b) == 0:
         return float("inf"), float("inf")
-    dab = cKDTree(b).query(a)[0]
-    dba = cKDTree(a).query(b)[0]
+    dab = nearest_distances(a, b, 4 * step)
+    dba = nearest_distances(b, a, 4 * step)
     mean = 0.5 * (dab.mean() + dba.mean())
     haus = max(dab.max(), dba.max())
     return float(mean / d), float(haus / d)

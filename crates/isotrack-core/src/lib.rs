@@ -11,6 +11,7 @@ pub mod features;
 pub mod geometry;
 pub mod kernels;
 pub mod levelset;
+pub mod metrics;
 pub mod mlp;
 pub mod model;
 pub mod narrowband;

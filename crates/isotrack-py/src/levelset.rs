@@ -297,3 +297,17 @@ pub fn asked_particles<'py>(
 pub fn lattice_count(d: f64, h: f64) -> i32 {
     isotrack_core::features::lattice_count(d, h)
 }
+
+/// For each point of `a`, the distance (m) to the nearest point of `b`, searched on a grid of
+/// `cell` (`isotrack_core::metrics`).
+#[pyfunction]
+pub fn nearest_distances<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    cell: f64,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let (a, b) = (points_view(&a)?, points_view(&b)?);
+    let out = py.detach(|| guard(|| isotrack_core::metrics::nearest_distances(&a, &b, cell)))?;
+    Ok(out.into_pyarray(py))
+}

@@ -62,6 +62,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(levelset::narrowband_isolines, m)?)?;
     m.add_function(wrap_pyfunction!(model::parse_model_file, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::surface_distance, m)?)?;
+    m.add_function(wrap_pyfunction!(levelset::nearest_distances, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::invariant_features, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::lattice_count, m)?)?;
     m.add_function(wrap_pyfunction!(levelset::asked_particles, m)?)?;
