@@ -9,6 +9,9 @@ use rayon::prelude::*;
 const BLOCK: usize = 256;
 /// Fewest rows the fused kernel splits across threads.
 const PAR_MIN_ROWS: usize = 4096;
+/// Most inputs the fused kernel takes: the paper's five features and the learned surface's
+/// twelve.
+const FUSED_MAX_IN: usize = 16;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Activation {
@@ -53,13 +56,13 @@ impl Mlp {
 
     /// `out[r] = net((x[r] − mean)·scale)` for row-major `x` of shape `(out.len(), layers[0])`.
     ///
-    /// Two-hidden-layer nets of widths 64 and 32 with at most 8 inputs (the proposed
-    /// architecture) take a fused kernel, chosen at run time: AVX-512 with rows in the
+    /// Two-hidden-layer nets of widths 64 and 32 with at most 16 inputs (the proposed
+    /// architecture, on the paper's features or the invariant ones) take a fused kernel, chosen at run time: AVX-512 with rows in the
     /// vector lanes, else a per-row kernel (weights transposed, AVX2+FMA when the CPU has
     /// it); others take blocked `sgemm`. Results agree
     /// with an exact evaluation to f32 rounding (the summation order differs by path).
     pub fn forward(&self, x: &[f32], mean: &[f32], scale: &[f32], out: &mut [f32]) {
-        if self.layers.len() == 4 && self.layers[1] == 64 && self.layers[2] == 32 && self.layers[0] <= 8 {
+        if self.layers.len() == 4 && self.layers[1] == 64 && self.layers[2] == 32 && self.layers[0] <= FUSED_MAX_IN {
             let slope = self.slope();
             return self.forward_fused::<64, 32>(x, mean, scale, out, Kernel::best(slope));
         }
@@ -85,8 +88,8 @@ impl Mlp {
         let slope = self.slope();
         // Transposed weights (in, out); the input standardisation folded into layer 0:
         // W0·((x − mean)·scale) + b0 = (W0·diag(scale))·x + (b0 − W0·diag(scale)·mean).
-        let mut w0 = [[0.0f32; 8]; H1];
-        let mut w0t = [[0.0f32; H1]; 8];
+        let mut w0 = [[0.0f32; FUSED_MAX_IN]; H1];
+        let mut w0t = [[0.0f32; H1]; FUSED_MAX_IN];
         let mut b0 = [0.0f32; H1];
         for o in 0..H1 {
             let mut b = self.biases[0][o];
@@ -226,8 +229,8 @@ impl Kernel {
 struct Fused<'a, const H1: usize, const H2: usize> {
     nin: usize,
     /// Layer 0 with the standardisation folded in, (out, in) and transposed (in, out).
-    w0: &'a [[f32; 8]; H1],
-    w0t: &'a [[f32; H1]; 8],
+    w0: &'a [[f32; FUSED_MAX_IN]; H1],
+    w0t: &'a [[f32; H1]; FUSED_MAX_IN],
     b0: &'a [f32; H1],
     /// Layer 1, (out, in) as stored, and transposed (empty for the AVX-512 kernel).
     w1: &'a [f32],
@@ -276,7 +279,7 @@ impl<const H1: usize, const H2: usize> Fused<'_, H1, H2> {
         let lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
         let stride = _mm512_mullo_epi32(lane, _mm512_set1_epi32(nin as i32));
         let mut h1 = [[_mm512_setzero_ps(); 2]; 64];
-        let mut pad = [0.0f32; G * 8];
+        let mut pad = [0.0f32; G * FUSED_MAX_IN];
         let w1 = self.w1.as_ptr();
         for (blk, o) in out.chunks_mut(G).enumerate() {
             let rows = o.len();
@@ -288,7 +291,7 @@ impl<const H1: usize, const H2: usize> Fused<'_, H1, H2> {
                 pad.as_ptr()
             };
             // Column c of rows 16g..16g+16: x[(16g + lane)·nin + c].
-            let mut xc = [[_mm512_setzero_ps(); 2]; 8];
+            let mut xc = [[_mm512_setzero_ps(); 2]; FUSED_MAX_IN];
             for c in 0..nin {
                 for g in 0..2 {
                     xc[c][g] = _mm512_i32gather_ps::<4>(stride, xb.add(16 * g * nin + c));
@@ -453,8 +456,15 @@ mod tests {
     }
 
     #[test]
-    fn blocked_forward_matches_reference_for_any_batch_size() {
-        let layers = [5, 64, 32, 1];
+    fn blocked_forward_matches_reference_for_any_batch_size_and_input_width() {
+        // The paper's five features, the learned surface's twelve, the fused kernel's widest.
+        for nin in [5, 12, FUSED_MAX_IN] {
+            forward_matches_reference(nin);
+        }
+    }
+
+    fn forward_matches_reference(nin: usize) {
+        let layers = [nin, 64, 32, 1];
         let mut seed = 1u32;
         let mut rnd = || {
             seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
@@ -469,13 +479,14 @@ mod tests {
             })
             .collect();
         let m = Mlp::new(&layers, wb, Activation::LeakyRelu(0.01)).unwrap();
-        let (mean, scale) = ([0.3f32, -0.2, 0.0, 1.0, 0.5], [1.0f32, 2.0, 0.5, 1.0, 1.5]);
+        let mean: Vec<f32> = (0..nin).map(|c| 0.3 * (c as f32).sin()).collect();
+        let scale: Vec<f32> = (0..nin).map(|c| 0.5 + 0.25 * (c % 5) as f32).collect();
         for n in [1usize, 7, 8, 9, 31, 33, 256, 257, 1000, 1500, 5000] {
-            let x: Vec<f32> = (0..n * 5).map(|_| rnd() * 4.0).collect();
+            let x: Vec<f32> = (0..n * nin).map(|_| rnd() * 4.0).collect();
             let xs: Vec<f32> = x
                 .iter()
                 .enumerate()
-                .map(|(i, &v)| (v - mean[i % 5]) * scale[i % 5])
+                .map(|(i, &v)| (v - mean[i % nin]) * scale[i % nin])
                 .collect();
             let r = reference(&m, &xs);
             let (mut fused, mut gemm) = (vec![0.0; n], vec![0.0; n]);
@@ -498,7 +509,7 @@ mod tests {
                 for i in 0..n {
                     assert!(
                         (o[i] as f64 - r[i]).abs() < 2e-5,
-                        "{k:?} n={n} row {i}: {} vs {}",
+                        "{k:?} nin={nin} n={n} row {i}: {} vs {}",
                         o[i],
                         r[i]
                     );
