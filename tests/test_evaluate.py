@@ -75,6 +75,22 @@ def test_isoline_samples_keep_every_vertex_and_the_step_in_line_order():
     assert _samples([], 0.1).shape == (0, 2)
 
 
+def test_nearest_distances_equal_a_kd_tree_and_name_bad_input():
+    from isotrack._core import nearest_distances
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(500, 2)), rng.normal(size=(300, 2)) * 3.0
+    a[:5] *= 50.0  # far outside the targets' box
+    assert np.array_equal(nearest_distances(a, b, 0.05), cKDTree(b).query(a)[0])
+    with pytest.raises(ValueError, match="finite"):
+        nearest_distances(np.array([[np.nan, 0.0]]), b, 0.05)
+    with pytest.raises(ValueError, match="no points"):
+        nearest_distances(a, np.zeros((0, 2)), 0.05)
+    with pytest.raises(ValueError, match="cell"):
+        nearest_distances(a, b, 0.0)
+
+
 def test_tiny_reproduce_produces_every_artifact(tmp_path):
     r = run_cli("reproduce", "--tiny", "--out", tmp_path, "--quiet", "--device", "cpu")
     assert r.returncode == 0, r.stderr
