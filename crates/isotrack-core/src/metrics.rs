@@ -4,6 +4,7 @@
 //! searches rings of cells outward until no unvisited cell can hold a nearer point.
 
 use crate::error::{invalid, Result};
+use crate::neighbors::bounds;
 use rayon::prelude::*;
 
 /// For each point of `from`, the Euclidean distance to the nearest point of `to`
@@ -20,13 +21,7 @@ pub fn nearest_distances(from: &[[f64; 2]], to: &[[f64; 2]], cell: f64) -> Resul
     if !(cell.is_finite() && cell > 0.0) {
         return Err(invalid(format!("cell must be a positive finite length, got {cell}")));
     }
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for p in to {
-        for a in 0..2 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
+    let (lo, hi) = bounds(to);
     // No more cells than four per target point (a spread-out set gets wider cells).
     let span = (hi[0] - lo[0]).max(hi[1] - lo[1]);
     let cell = cell.max(span / (2.0 * (to.len() as f64).sqrt())).max(f64::MIN_POSITIVE);
