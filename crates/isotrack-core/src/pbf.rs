@@ -101,6 +101,9 @@ pub(crate) struct PbfState {
     /// The current positions as columns (x and y), for the SIMD candidate loops.
     px: Vec<f32>,
     py: Vec<f32>,
+    /// The columns the position correction writes (swapped with `px`, `py`).
+    px2: Vec<f32>,
+    py2: Vec<f32>,
     /// `λ_i` of the current iteration and `Σ λ_i` over the substep's iterations.
     lambda: Vec<f32>,
     lam_sum: Vec<f32>,
@@ -123,6 +126,8 @@ impl PbfState {
             ranges: Vec::with_capacity(n),
             px: vec![0.0; n + LANES],
             py: vec![0.0; n + LANES],
+            px2: vec![0.0; n + LANES],
+            py2: vec![0.0; n + LANES],
             lambda: vec![0.0; n + LANES],
             lam_sum: vec![0.0; n],
             eps: (st.relaxation * lattice_grad2(pr, kern, norm)) as f32,
@@ -196,16 +201,27 @@ impl Simulation {
             dt = dt.min(st.cfl * pr.h / vlim);
         }
         let dt = self.clip_to_frame(dt, t_end);
-        self.apply_drag(dt);
+        let drag = self.drag_blend(dt);
         let dtf = dt as f32;
-        self.x.par_iter_mut().zip(self.v.par_iter_mut()).for_each(|(x, v)| {
-            v[0] += g[0] * dtf;
-            v[1] += g[1] * dtf;
-            x[0] += v[0] * dtf;
-            x[1] += v[1] * dtf;
-        });
+        let grid = &self.grid;
+        let n = self.x.len();
+        self.keys.resize(n, 0);
+        // Drag, gravity and the prediction, and the cells of `x*` for the sort: one pass.
+        self.x
+            .par_iter_mut()
+            .zip(self.v.par_iter_mut())
+            .zip(self.active.par_iter_mut())
+            .zip(self.keys.par_iter_mut())
+            .for_each(|(((x, v), act), key)| {
+                *act = drag.apply(x, v);
+                v[0] += g[0] * dtf;
+                v[1] += g[1] * dtf;
+                x[0] += v[0] * dtf;
+                x[1] += v[1] * dtf;
+                *key = grid.cell_of(x[0] as f64, x[1] as f64) as u32;
+            });
         // One neighbor search per substep, at the predicted positions.
-        self.sort_and_neighbors();
+        self.sort_by_keys();
         self.pbf.xs.copy_from_slice(&self.x);
         let grid = &self.grid;
         self.pbf.ranges.clear();
@@ -216,8 +232,8 @@ impl Simulation {
         );
         self.pbf.lam_sum.iter_mut().for_each(|l| *l = 0.0);
         let mut iters = 0u32;
+        self.pbf_columns();
         let err = loop {
-            self.pbf_columns();
             let err = self.pbf_lambda();
             if iters >= st.max_iterations || (iters >= st.min_iterations && err <= st.tolerance) {
                 break err;
@@ -323,7 +339,8 @@ impl Simulation {
             });
     }
 
-    /// One Jacobi position correction from the current `λ` (all particles at once).
+    /// One Jacobi position correction from the current `λ` (all particles at once), into
+    /// the positions and their columns.
     fn pbf_correct(&mut self) {
         let kern = self.kernels;
         let m = self.params.mass as f32;
@@ -337,9 +354,11 @@ impl Simulation {
         self.tmp2
             .par_chunks_mut(CHUNK)
             .zip(self.pbf.lam_sum.par_chunks_mut(CHUNK))
+            .zip(self.pbf.px2.par_chunks_mut(CHUNK))
+            .zip(self.pbf.py2.par_chunks_mut(CHUNK))
             .zip(chunks.par_iter())
             .enumerate()
-            .for_each(|(ci, ((out, lsum), lists))| {
+            .for_each(|(ci, ((((out, lsum), ox), oy), lists))| {
                 for k in 0..out.len() {
                     let i = ci * CHUNK + k;
                     let (xi, li) = (x[i], lam[i]);
@@ -355,11 +374,15 @@ impl Simulation {
                             d[1] += f * dx[1];
                         }
                     }
-                    out[k] = [xi[0] + d[0], xi[1] + d[1]];
+                    let q = [xi[0] + d[0], xi[1] + d[1]];
+                    out[k] = q;
+                    (ox[k], oy[k]) = (q[0], q[1]);
                     lsum[k] += li;
                 }
             });
         std::mem::swap(&mut self.x, &mut self.tmp2);
+        std::mem::swap(&mut self.pbf.px, &mut self.pbf.px2);
+        std::mem::swap(&mut self.pbf.py, &mut self.pbf.py2);
     }
 
     /// XSPH viscosity with the symmetric weight `2m/(ρ_i + ρ_j)`, so linear momentum is

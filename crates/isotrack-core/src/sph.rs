@@ -77,6 +77,43 @@ pub struct DragState {
     pub radius: f64,
 }
 
+/// A drag at one step, as the velocity blend each particle gets (`on = false`: no drag).
+#[derive(Clone, Copy, Default)]
+pub(crate) struct DragBlend {
+    on: bool,
+    /// The drag velocity after the speed cap, m/s.
+    u: [f32; 2],
+    /// The blend of this step, `min(dt / DRAG_TAU, 1)`.
+    blend: f32,
+    pos: [f32; 2],
+    rad: f32,
+    /// The outward push speed at the cursor's centre, m/s.
+    push: f32,
+}
+
+impl DragBlend {
+    /// Blend the velocity `v` of a particle at `x` toward the drag; returns the particle's
+    /// drag flag (1: within the radius).
+    #[inline(always)]
+    pub(crate) fn apply(&self, x: &[f32; 2], v: &mut [f32; 2]) -> u8 {
+        if !self.on {
+            return 0;
+        }
+        let dx = [x[0] - self.pos[0], x[1] - self.pos[1]];
+        let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
+        if r >= self.rad {
+            return 0;
+        }
+        let w = (1.0 - r / self.rad) * (1.0 - r / self.rad);
+        let rhat = if r > 0.0 { [dx[0] / r, dx[1] / r] } else { [0.0, 0.0] };
+        let target = [self.u[0] + self.push * w * rhat[0], self.u[1] + self.push * w * rhat[1]];
+        let b = self.blend * w;
+        v[0] += b * (target[0] - v[0]);
+        v[1] += b * (target[1] - v[1]);
+        1
+    }
+}
+
 /// A live drag set from outside between frames; it moves linearly from `from` to `to` over
 /// the next frame.
 #[derive(Clone, Copy, Debug)]
@@ -145,9 +182,10 @@ pub struct Simulation {
     aux: Vec<[f32; 2]>,
     pub(crate) active: Vec<u8>,
     // Scratch for sorting.
-    keys: Vec<u32>,
+    pub(crate) keys: Vec<u32>,
     order: Vec<u32>,
     pub(crate) tmp2: Vec<[f32; 2]>,
+    tmp_v: Vec<[f32; 2]>,
     tmp_id: Vec<u32>,
     tmp_active: Vec<u8>,
     // Neighbor lists, per chunk of CHUNK particles (reused, so no per-step allocation).
@@ -263,6 +301,7 @@ impl Simulation {
             keys: Vec::with_capacity(n),
             order: Vec::with_capacity(n),
             tmp2: vec![[0.0; 2]; n],
+            tmp_v: vec![[0.0; 2]; n],
             tmp_id: vec![0; n],
             tmp_active: vec![0; n],
             fl_chunks: vec![ChunkLists::default(); n.div_ceil(CHUNK)],
@@ -434,25 +473,32 @@ impl Simulation {
             return self.pbf_step(t_end);
         }
         // Density and neighbors of the current positions are already known after the last
-        // step's sort (done at the end of each step, so snapshots are consistent).
-        self.forces();
-        let dt = self.time_step(t_end);
-        self.apply_drag(dt);
+        // step's sort (done at the end of each step, so snapshots are consistent). Four
+        // parallel passes a step: forces, the update, the permutation and the densities
+        // (every per-particle stage that can share a pass does: each pass hand-off costs
+        // about as much as 100 particles' work).
+        let (vmax2, amax2) = self.forces();
+        let dt = self.time_step(vmax2, amax2, t_end);
         self.integrate(dt);
         self.time += dt;
         self.steps += 1;
         self.last_dt = dt;
-        self.sort_and_neighbors();
+        self.sort_by_keys();
         Ok(())
     }
 
     /// Sort by cell, build neighbor lists and compute density, pressure and counts.
     pub(crate) fn sort_and_neighbors(&mut self) {
-        let grid = &mut self.grid;
+        let g = &self.grid;
         self.keys.clear();
-        let g: &CellGrid = grid;
         self.keys
             .par_extend(self.x.par_iter().map(|q| g.cell_of(q[0] as f64, q[1] as f64) as u32));
+        self.sort_by_keys();
+    }
+
+    /// [`Simulation::sort_and_neighbors`] with the cells of the positions already in `keys`.
+    pub(crate) fn sort_by_keys(&mut self) {
+        let grid = &mut self.grid;
         grid.sort(&self.keys, &mut self.order);
         // Ties within a cell by particle id: the order then depends only on the positions.
         // (The counting sort is stable and the last order was sorted, so most cells already
@@ -467,16 +513,22 @@ impl Simulation {
                 }
             }
         }
-        // Permute x, v, id (and the drag flags) into cell order.
-        let order = &self.order;
-        permute(&self.x, order, &mut self.tmp2);
+        // Permute x, v, id and the drag flags of this step (set before the sort) into cell
+        // order, in one pass.
+        let (x, v, id, act) = (&self.x, &self.v, &self.id, &self.active);
+        self.tmp2
+            .par_iter_mut()
+            .zip(self.tmp_v.par_iter_mut())
+            .zip(self.tmp_id.par_iter_mut())
+            .zip(self.tmp_active.par_iter_mut())
+            .zip(self.order.par_iter())
+            .for_each(|((((xd, vd), idd), ad), &k)| {
+                let k = k as usize;
+                (*xd, *vd, *idd, *ad) = (x[k], v[k], id[k], act[k]);
+            });
         std::mem::swap(&mut self.x, &mut self.tmp2);
-        permute(&self.v, order, &mut self.tmp2);
-        std::mem::swap(&mut self.v, &mut self.tmp2);
-        permute(&self.id, order, &mut self.tmp_id);
+        std::mem::swap(&mut self.v, &mut self.tmp_v);
         std::mem::swap(&mut self.id, &mut self.tmp_id);
-        // The drag flags of this step (set before the sort) go with their particles.
-        permute(&self.active, order, &mut self.tmp_active);
         std::mem::swap(&mut self.active, &mut self.tmp_active);
         // One match per pass: the loops are monomorphised per kernel, no branch per pair.
         match self.params.kernel {
@@ -502,8 +554,9 @@ impl Simulation {
             .zip(self.rho.par_chunks_mut(CHUNK))
             .zip(self.p.par_chunks_mut(CHUNK))
             .zip(self.nnb.par_chunks_mut(CHUNK))
+            .zip(self.aux.par_chunks_mut(CHUNK))
             .enumerate()
-            .for_each(|(ci, (((lists, rho), p), nnb))| {
+            .for_each(|(ci, ((((lists, rho), p), nnb), aux))| {
                 lists.fstart.clear();
                 lists.fluid.clear();
                 lists.bstart.clear();
@@ -528,31 +581,29 @@ impl Simulation {
                         dens += w_coef * scan_weighted::<F>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h);
                     }
                     rho[k] = dens;
-                    p[k] = (k_eos * (dens - rho0)).max(0.0);
+                    let pk = (k_eos * (dens - rho0)).max(0.0);
+                    p[k] = pk;
+                    // p/ρ² and 1/ρ for the force pass, so its pair loop has no division.
+                    let inv = 1.0 / dens;
+                    aux[k] = [pk * inv * inv, inv];
                 }
                 lists.fstart.push(lists.fluid.len() as u32);
                 lists.bstart.push(lists.bnd.len() as u32);
             });
     }
 
-    /// Accelerations (m/s²) from pressure, viscosity, boundaries and gravity.
-    fn forces(&mut self) {
-        // Per particle once: p/ρ² and 1/ρ, so the pair loop has no division by ρ.
-        self.aux
-            .par_iter_mut()
-            .zip(self.rho.par_iter().zip(self.p.par_iter()))
-            .for_each(|(a, (&r, &p))| {
-                let inv = 1.0 / r;
-                *a = [p * inv * inv, inv];
-            });
+    /// Accelerations (m/s²) from pressure, viscosity, boundaries and gravity; returns the
+    /// largest `|v|²` and `|a|²` (for the time step).
+    fn forces(&mut self) -> (f64, f64) {
         match self.params.kernel {
             Kernel::Wendland => self.pair_forces::<WendlandForm>(),
             Kernel::Muller => self.pair_forces::<MullerForm>(),
         }
     }
 
-    /// The pair loops of [`Simulation::forces`] for one kernel (`aux` already filled).
-    fn pair_forces<F: Form>(&mut self) {
+    /// The pair loops of [`Simulation::forces`] for one kernel (`aux` filled by the
+    /// densities pass).
+    fn pair_forces<F: Form>(&mut self) -> (f64, f64) {
         let kern = self.kernels;
         let m = self.params.mass as f32;
         let mu = self.params.mu as f32;
@@ -563,8 +614,9 @@ impl Simulation {
         let (h, inv_h) = (kern.h, kern.inv_h());
         let c_grad = F::grad_coef(&kern) * self.kernel_norm;
         let c_visc = mu * m * kern.visc_lap_coef();
-        self.acc.par_chunks_mut(CHUNK).enumerate().for_each(|(ci, acc)| {
+        let chunk_max = |(ci, acc): (usize, &mut [[f32; 2]])| {
             let lists = &chunks[ci];
+            let (mut vmax2, mut amax2) = (0.0f64, 0.0f64);
             for k in 0..acc.len() {
                 let i = ci * CHUNK + k;
                 let (xi, vi, [pi_rho2, inv_rhoi]) = (x[i], v[i], aux[i]);
@@ -602,19 +654,23 @@ impl Simulation {
                     a[1] += s * dx[1];
                 }
                 acc[k] = a;
+                vmax2 = vmax2.max((vi[0] * vi[0] + vi[1] * vi[1]) as f64);
+                amax2 = amax2.max((a[0] * a[0] + a[1] * a[1]) as f64);
             }
-        });
+            (vmax2, amax2)
+        };
+        // A max, so the same whatever the chunks each thread took.
+        self.acc
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .map(chunk_max)
+            .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)))
     }
 
-    fn time_step(&self, t_end: f64) -> f64 {
+    /// The step from the CFL, force and viscous limits, given the largest `|v|²` and `|a|²`.
+    fn time_step(&self, vmax2: f64, amax2: f64, t_end: f64) -> f64 {
         let pr = &self.params;
         let c = pr.k.sqrt();
-        let (vmax2, amax2) = self
-            .v
-            .par_iter()
-            .zip(self.acc.par_iter())
-            .map(|(v, a)| ((v[0] * v[0] + v[1] * v[1]) as f64, (a[0] * a[0] + a[1] * a[1]) as f64))
-            .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)));
         let mut dt = CFL * pr.h / (c + vmax2.sqrt());
         if amax2 > 0.0 {
             dt = dt.min(0.25 * (pr.h / amax2.sqrt()).sqrt());
@@ -638,54 +694,50 @@ impl Simulation {
         }
     }
 
-    pub(crate) fn apply_drag(&mut self, dt: f64) {
+    /// The drag of this step (at the current time) as a per-particle velocity blend.
+    pub(crate) fn drag_blend(&self, dt: f64) -> DragBlend {
         let Some(drag) = self.drag_at(self.time) else {
-            self.active.iter_mut().for_each(|a| *a = 0);
-            return;
+            return DragBlend::default();
         };
         let cap = self.params.drag_speed_cap;
         let sp = (drag.vel[0].powi(2) + drag.vel[1].powi(2)).sqrt();
         let scale = if sp > cap { cap / sp } else { 1.0 };
-        let u = [(drag.vel[0] * scale) as f32, (drag.vel[1] * scale) as f32];
-        let blend = (dt / DRAG_TAU).min(1.0) as f32;
-        let (px, py, rad) = (drag.pos[0] as f32, drag.pos[1] as f32, drag.radius as f32);
-        // Particles also get pushed out of the cursor's core, so a still cursor displaces fluid.
-        let push = (0.25 * cap) as f32;
-        self.v
-            .par_iter_mut()
-            .zip(self.x.par_iter())
-            .zip(self.active.par_iter_mut())
-            .for_each(|((v, x), act)| {
-                let dx = [x[0] - px, x[1] - py];
-                let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
-                if r >= rad {
-                    *act = 0;
-                    return;
-                }
-                *act = 1;
-                let w = (1.0 - r / rad) * (1.0 - r / rad);
-                let rhat = if r > 0.0 { [dx[0] / r, dx[1] / r] } else { [0.0, 0.0] };
-                let target = [u[0] + push * w * rhat[0], u[1] + push * w * rhat[1]];
-                let b = blend * w;
-                v[0] += b * (target[0] - v[0]);
-                v[1] += b * (target[1] - v[1]);
-            });
+        DragBlend {
+            on: true,
+            u: [(drag.vel[0] * scale) as f32, (drag.vel[1] * scale) as f32],
+            blend: (dt / DRAG_TAU).min(1.0) as f32,
+            pos: [drag.pos[0] as f32, drag.pos[1] as f32],
+            rad: drag.radius as f32,
+            // Particles also get pushed out of the cursor's core, so a still cursor
+            // displaces fluid.
+            push: (0.25 * cap) as f32,
+        }
     }
 
+    /// Drag, symplectic Euler and the safety projection, and the cells of the new positions
+    /// into `keys` for the sort: one pass.
     fn integrate(&mut self, dt: f64) {
+        let drag = self.drag_blend(dt);
         let dt = dt as f32;
         let walls = Walls::of(&self.params);
         let obstacles = &self.obstacles;
+        let g = &self.grid;
+        let n = self.x.len();
+        self.keys.resize(n, 0);
         self.x
             .par_iter_mut()
             .zip(self.v.par_iter_mut())
             .zip(self.acc.par_iter())
-            .for_each(|((x, v), a)| {
+            .zip(self.active.par_iter_mut())
+            .zip(self.keys.par_iter_mut())
+            .for_each(|((((x, v), a), act), key)| {
+                *act = drag.apply(x, v);
                 v[0] += a[0] * dt;
                 v[1] += a[1] * dt;
                 x[0] += v[0] * dt;
                 x[1] += v[1] * dt;
                 walls.project(x, v, obstacles);
+                *key = g.cell_of(x[0] as f64, x[1] as f64) as u32;
             });
     }
 
@@ -809,10 +861,12 @@ pub fn lattice_norm(kern: &Kernels, d: f32) -> f32 {
     (1.0 / (s * (d as f64) * (d as f64))) as f32
 }
 
-/// Below this many particles a step runs on one thread: splitting its passes costs more
-/// than it saves (measured, 2 cores, dam break: 1.5k particles 363 µs per step on one
-/// thread against 467 µs on two; even at 2.5k; two threads ahead from 4k).
-pub const SERIAL_MAX: usize = 2048;
+/// Up to this many particles a step runs on one thread: they fill one chunk of the pair
+/// passes, so there is nothing to split (measured, 2 cores, developed dam break, best of 15
+/// runs: 400 particles 122–129 µs per WCSPH step on one thread, 131–141 µs on two; 800
+/// particles 247–263 µs on one, 185–258 µs on two; 1.5k 499–523 µs on one, 381–431 µs on
+/// two, since a step has four parallel passes, not eleven).
+pub const SERIAL_MAX: usize = CHUNK;
 
 /// Runs `f` on a worker of rayon's global pool (directly when already on one), or for
 /// small systems on the one thread of a private pool, where every parallel pass runs
@@ -820,7 +874,7 @@ pub const SERIAL_MAX: usize = 2048;
 pub(crate) fn pool_run<R: Send>(n: usize, f: impl FnOnce() -> R + Send) -> R {
     if rayon::current_thread_index().is_some() {
         f()
-    } else if n < SERIAL_MAX && rayon::current_num_threads() > 1 {
+    } else if n <= SERIAL_MAX && rayon::current_num_threads() > 1 {
         static SERIAL: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
         match SERIAL.get_or_init(|| rayon::ThreadPoolBuilder::new().num_threads(1).build().ok()) {
             Some(pool) => pool.install(f),
@@ -829,13 +883,6 @@ pub(crate) fn pool_run<R: Send>(n: usize, f: impl FnOnce() -> R + Send) -> R {
     } else {
         rayon::scope(|_| f())
     }
-}
-
-/// `dst[s] = src[order[s]]`, in parallel.
-fn permute<T: Copy + Send + Sync>(src: &[T], order: &[u32], dst: &mut [T]) {
-    dst.par_iter_mut()
-        .zip(order.par_iter())
-        .for_each(|(d, &k)| *d = src[k as usize]);
 }
 
 /// The per-pair formulas of one [`Kernel`]. Each pass matches on `Params::kernel` once and
