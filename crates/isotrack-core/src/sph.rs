@@ -60,8 +60,11 @@ use crate::scene::{DragPath, Params, Scene, Solver};
 use rayon::prelude::*;
 
 /// Particles per chunk of the neighbor-list pass (fixed, so results do not depend on the
-/// thread count).
-pub(crate) const CHUNK: usize = 512;
+/// thread count). Small enough that the paper's ~1.5k particles make six chunks, which two
+/// threads share evenly: with 512 they made three, one thread took two, and a 1 440-particle
+/// PBF frame took 6.2–6.4 ms against 5.1–5.4 ms with 256 (best of 10, same frames; no
+/// change measurable for WCSPH at 1.5k–100k).
+pub(crate) const CHUNK: usize = 256;
 /// Cells per support radius of the fluid neighbor grid.
 pub(crate) const FLUID_REACH: usize = 2;
 /// CFL number: `dt ≤ CFL · h / (c + v_max)`.
@@ -862,10 +865,11 @@ pub fn lattice_norm(kern: &Kernels, d: f32) -> f32 {
 }
 
 /// Up to this many particles a step runs on one thread: they fill one chunk of the pair
-/// passes, so there is nothing to split (measured, 2 cores, developed dam break, best of 15
-/// runs: 400 particles 122–129 µs per WCSPH step on one thread, 131–141 µs on two; 800
-/// particles 247–263 µs on one, 185–258 µs on two; 1.5k 499–523 µs on one, 381–431 µs on
-/// two, since a step has four parallel passes, not eleven).
+/// passes, so there is nothing to split. Two threads used to lose below 2 048 particles;
+/// since a step is four parallel passes, not eleven, they win from two chunks up (measured,
+/// 2 cores, developed dam break, best of 15 runs, 512-particle chunks: 800 particles
+/// 247–263 µs per WCSPH step on one thread, 185–258 µs on two; 1.5k 499–523 µs on one,
+/// 381–431 µs on two; 400 particles in two 256-particle chunks: no difference measurable).
 pub const SERIAL_MAX: usize = CHUNK;
 
 /// Runs `f` on a worker of rayon's global pool (directly when already on one), or for
