@@ -45,7 +45,7 @@
 use crate::kernels::Kernels;
 use crate::neighbors::NeighborRanges;
 use crate::scene::Params;
-use crate::sph::{Simulation, CHUNK, FLUID_REACH};
+use crate::sph::{Kick, Simulation, CHUNK, FLUID_REACH};
 use rayon::prelude::*;
 use wide::{f32x4, CmpLt};
 
@@ -186,7 +186,6 @@ impl Simulation {
     pub(crate) fn pbf_step(&mut self, t_end: f64) -> crate::Result<()> {
         let pr = &self.params;
         let st = self.pbf.settings;
-        let g = [pr.gravity[0] as f32, pr.gravity[1] as f32];
         let gmag = (pr.gravity[0].powi(2) + pr.gravity[1].powi(2)).sqrt();
         let vmax = self
             .v
@@ -201,38 +200,12 @@ impl Simulation {
             dt = dt.min(st.cfl * pr.h / vlim);
         }
         let dt = self.clip_to_frame(dt, t_end);
-        let drag = self.drag_blend(dt);
-        let dtf = dt as f32;
-        let grid = &self.grid;
-        let n = self.x.len();
-        self.keys.resize(n, 0);
         // Drag, gravity and the prediction, and the cells of `x*` for the sort: one pass.
-        self.x
-            .par_iter_mut()
-            .zip(self.v.par_iter_mut())
-            .zip(self.active.par_iter_mut())
-            .zip(self.keys.par_iter_mut())
-            .for_each(|(((x, v), act), key)| {
-                *act = drag.apply(x, v);
-                v[0] += g[0] * dtf;
-                v[1] += g[1] * dtf;
-                x[0] += v[0] * dtf;
-                x[1] += v[1] * dtf;
-                *key = grid.cell_of(x[0] as f64, x[1] as f64) as u32;
-            });
+        self.advance(dt, Kick::Gravity);
         // One neighbor search per substep, at the predicted positions.
         self.sort_by_keys();
-        self.pbf.xs.copy_from_slice(&self.x);
-        let grid = &self.grid;
-        self.pbf.ranges.clear();
-        self.pbf.ranges.par_extend(
-            self.x
-                .par_iter()
-                .map(|q| grid.ranges_within(q[0] as f64, q[1] as f64, FLUID_REACH)),
-        );
-        self.pbf.lam_sum.iter_mut().for_each(|l| *l = 0.0);
+        self.pbf_setup();
         let mut iters = 0u32;
-        self.pbf_columns();
         let err = loop {
             let err = self.pbf_lambda();
             if iters >= st.max_iterations || (iters >= st.min_iterations && err <= st.tolerance) {
@@ -244,23 +217,22 @@ impl Simulation {
         self.pbf.last_iterations = iters;
         self.pbf.total_iterations += iters as u64;
         self.pbf.last_error = err;
-        // v = (x − x_old)/dt = v* + (x − x*)/dt.
-        let inv_dt = 1.0 / dtf;
+        // v = (x − x_old)/dt = v* + (x − x*)/dt, and the pressure the constraint applied
+        // (see the module header), clamped like WCSPH's: one pass.
+        let inv_dt = 1.0 / dt as f32;
+        let p_scale = -(self.params.rho0 / (dt * dt)) as f32;
         self.v
             .par_iter_mut()
+            .zip(self.p.par_iter_mut())
             .zip(self.x.par_iter().zip(self.pbf.xs.par_iter()))
-            .for_each(|(v, (x, xs))| {
+            .zip(self.pbf.lam_sum.par_iter())
+            .for_each(|(((v, p), (x, xs)), &l)| {
                 v[0] += (x[0] - xs[0]) * inv_dt;
                 v[1] += (x[1] - xs[1]) * inv_dt;
+                *p = (p_scale * l).max(0.0);
             });
         self.pbf_xsph();
         self.project_all();
-        // The pressure the constraint applied (see the module header), clamped like WCSPH's.
-        let p_scale = -(self.params.rho0 / (dt * dt)) as f32;
-        self.p
-            .par_iter_mut()
-            .zip(self.pbf.lam_sum.par_iter())
-            .for_each(|(p, &l)| *p = (p_scale * l).max(0.0));
         self.time += dt;
         self.steps += 1;
         self.last_dt = dt;
@@ -325,17 +297,28 @@ impl Simulation {
         parts.iter().sum::<f64>() / self.x.len().max(1) as f64
     }
 
-    /// The current positions into the columns `px`, `py`.
-    fn pbf_columns(&mut self) {
-        let x = &self.x;
-        self.pbf
-            .px
-            .par_iter_mut()
-            .zip(self.pbf.py.par_iter_mut())
-            .zip(x.par_iter())
-            .for_each(|((a, b), q)| {
-                *a = q[0];
-                *b = q[1];
+    /// After the sort, in one pass: `x*` kept, the cell rows around each particle at `x*`
+    /// (the iterations' candidates), the positions as columns and `Σ λ` zeroed.
+    fn pbf_setup(&mut self) {
+        let grid = &self.grid;
+        let n = self.x.len();
+        let far = NeighborRanges {
+            ranges: [(0, 0); 5],
+            len: 0,
+        };
+        self.pbf.ranges.resize(n, far);
+        let pbf = &mut self.pbf;
+        self.x
+            .par_iter()
+            .zip(pbf.xs.par_iter_mut())
+            .zip(pbf.ranges.par_iter_mut())
+            .zip(pbf.px.par_iter_mut().zip(pbf.py.par_iter_mut()))
+            .zip(pbf.lam_sum.par_iter_mut())
+            .for_each(|((((q, xs), rg), (a, b)), l)| {
+                *xs = *q;
+                *rg = grid.ranges_within(q[0] as f64, q[1] as f64, FLUID_REACH);
+                (*a, *b) = (q[0], q[1]);
+                *l = 0.0;
             });
     }
 

@@ -117,6 +117,15 @@ impl DragBlend {
     }
 }
 
+/// The velocity kick of [`Simulation::advance`].
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Kick {
+    /// The force pass's accelerations (WCSPH), then the safety projection.
+    Forces,
+    /// Gravity alone (PBF's prediction; the projection comes after the constraints).
+    Gravity,
+}
+
 /// A live drag set from outside between frames; it moves linearly from `from` to `to` over
 /// the next frame.
 #[derive(Clone, Copy, Debug)]
@@ -482,7 +491,7 @@ impl Simulation {
         // about as much as 100 particles' work).
         let (vmax2, amax2) = self.forces();
         let dt = self.time_step(vmax2, amax2, t_end);
-        self.integrate(dt);
+        self.advance(dt, Kick::Forces);
         self.time += dt;
         self.steps += 1;
         self.last_dt = dt;
@@ -717,14 +726,17 @@ impl Simulation {
         }
     }
 
-    /// Drag, symplectic Euler and the safety projection, and the cells of the new positions
-    /// into `keys` for the sort: one pass.
-    fn integrate(&mut self, dt: f64) {
+    /// Drag, the velocity kick (`Kick::Forces`: the accelerations of the force pass, then
+    /// the safety projection; `Kick::Gravity`: gravity alone, PBF's prediction), the position
+    /// update and the cells of the new positions into `keys` for the sort: one pass.
+    pub(crate) fn advance(&mut self, dt: f64, kick: Kick) {
         let drag = self.drag_blend(dt);
         let dt = dt as f32;
+        let forces = kick == Kick::Forces;
+        let g = [self.params.gravity[0] as f32, self.params.gravity[1] as f32];
         let walls = Walls::of(&self.params);
         let obstacles = &self.obstacles;
-        let g = &self.grid;
+        let grid = &self.grid;
         let n = self.x.len();
         self.keys.resize(n, 0);
         self.x
@@ -735,12 +747,15 @@ impl Simulation {
             .zip(self.keys.par_iter_mut())
             .for_each(|((((x, v), a), act), key)| {
                 *act = drag.apply(x, v);
+                let a = if forces { *a } else { g };
                 v[0] += a[0] * dt;
                 v[1] += a[1] * dt;
                 x[0] += v[0] * dt;
                 x[1] += v[1] * dt;
-                walls.project(x, v, obstacles);
-                *key = g.cell_of(x[0] as f64, x[1] as f64) as u32;
+                if forces {
+                    walls.project(x, v, obstacles);
+                }
+                *key = grid.cell_of(x[0] as f64, x[1] as f64) as u32;
             });
     }
 
