@@ -158,7 +158,7 @@ def test_mouse_drag_across_the_pool_moves_the_particles_near_it(page, live):
     )
 
 
-def test_toggles_hide_and_show_each_isoline(page):
+def test_toggles_hide_and_show_each_isoline(page, live):
     pause(page)
     both = page.evaluate(COUNT_JS)
     page.uncheck("#show-learned")
@@ -168,12 +168,19 @@ def test_toggles_hide_and_show_each_isoline(page):
     page.check("#show-learned")
     no_truth = page.evaluate(COUNT_JS)
     page.check("#show-truth")
+    # Hidden, the server stopped computing the ground truth; shown again, its next frame
+    # brings it back.
+    deadline = time.monotonic() + 10
     again = page.evaluate(COUNT_JS)
+    while again["black"] < 0.98 * both["black"] and time.monotonic() < deadline:
+        page.wait_for_timeout(50)
+        again = page.evaluate(COUNT_JS)
     assert both["red"] > 500 and both["black"] > 500
     assert no_learned["red"] < 0.02 * both["red"] and no_learned["black"] >= both["black"]
     assert neither["red"] < 0.02 * both["red"] and neither["black"] < 0.02 * both["black"]
     assert no_truth["red"] >= both["red"] and no_truth["black"] < 0.02 * both["black"]
     assert again == both
+    assert session_state(live)["truth"] is True
 
 
 def test_switching_scene_restarts_the_frame_counter(page, live):

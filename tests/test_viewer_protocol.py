@@ -207,6 +207,7 @@ SCENES, MODELS = ["pool_mouse", "dam_break"], ["none", "constant"]
     ('{"type": "scene", "name": "dam_break"}', {"type": "scene", "name": "dam_break"}),
     ('{"type": "model", "name": "none"}', {"type": "model", "name": "none"}),
     ('{"type": "color", "by": "phi"}', {"type": "color", "by": "phi"}),
+    ('{"type": "layers", "truth": false}', {"type": "layers", "truth": False}),
 ])
 def test_valid_commands_parse_to_typed_fields(text, expected):
     assert protocol.parse_command(text, SCENES, MODELS) == expected
@@ -233,6 +234,9 @@ def test_valid_commands_parse_to_typed_fields(text, expected):
     ('{"type": "scene", "name": ["pool_mouse"]}', "must be a string"),
     ('{"type": "model", "name": "/tmp/evil.safetensors"}', "unknown model"),
     ('{"type": "color", "by": "velocity"}', "color"),
+    ('{"type": "layers", "truth": 0}', "true or false"),
+    ('{"type": "layers", "truth": "no"}', "true or false"),
+    ('{"type": "layers"}', "missing field"),
     ("[" * 5000, "larger than"),
     ("[" * 3000 + "]" * 3 , "not valid JSON"),
     ('{"type": "pause", "pad": "' + "x" * 5000 + '"}', "larger than"),
@@ -323,6 +327,32 @@ def test_commands_pause_step_reset_scene_model_color(live):
         a = c.next_frame()
         b = c.next_frame()
         assert b.frame - a.frame == 2, "speed 2 steps two frames per update"
+
+
+def test_a_hidden_ground_truth_is_not_computed_and_comes_back_when_shown(live):
+    with Client(live) as c:
+        c.next_frame()
+        c.send({"type": "pause"})
+        c.state_where(paused=True)
+        shown = c.next_frame()
+        c.send({"type": "layers", "truth": False})
+        c.state_where(truth=False)
+        hidden = c.next_frame()  # the paused frame drawn again, without the ground truth
+        assert hidden.frame == shown.frame and shown.truth_lines
+        assert not hidden.truth_lines and hidden.learned_lines
+        assert hidden.values.shape == shown.values.shape
+        c.send({"type": "color", "by": "phi"})  # φ_i is still there when asked for
+        by_phi = c.next_frame()
+        while by_phi.flags & protocol.FLAG_VALUE_IS_PHI_HAT:
+            by_phi = c.next_frame()
+        assert np.isfinite(by_phi.values).all() and not by_phi.truth_lines
+        c.send({"type": "layers", "truth": True})
+        c.state_where(truth=True)
+        again = c.next_frame()
+        assert again.frame == shown.frame
+        assert len(again.truth_lines) == len(shown.truth_lines)
+        np.testing.assert_array_equal(np.concatenate(again.truth_lines),
+                                      np.concatenate(shown.truth_lines))
 
 
 def test_drag_messages_push_particles(live):

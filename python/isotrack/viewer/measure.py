@@ -27,13 +27,15 @@ STAGES = ["simulation", "inference", "reconstruction", "contouring", "ground tru
 
 
 def measure_one(browser, scene: str, spacing: float | None, model: Path | None, seconds: float,
-                warmup: float, solver: str | None = None) -> dict:
+                warmup: float, solver: str | None = None, truth: bool = True) -> dict:
     app = create_app(scene, model=model, spacing=spacing, solver=solver)
     with BackgroundServer(app) as srv:
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         try:
             page.goto(srv.url)
             page.wait_for_selector("body[data-ready]", timeout=120_000)
+            if not truth:  # as a user unticks the box: the server then skips the ground truth
+                page.uncheck("#show-truth")
             time.sleep(warmup)
             get = "() => JSON.parse(JSON.stringify(window.isotrackStats))"
             s0, t0 = page.evaluate(get), time.monotonic()
@@ -76,6 +78,8 @@ def register(subparsers) -> None:
     p.add_argument("--solver", choices=SOLVER_CHOICES, default=VIEWER_SOLVER,
                    help=f"time integrator (default {VIEWER_SOLVER}, as `isotrack view`; 'scene': "
                         "the scene's own)")
+    p.add_argument("--hide-truth", action="store_true",
+                   help="untick the page's ground-truth isoline (the server then skips it)")
     p.add_argument("--chromium", default="/usr/bin/chromium")
     p.set_defaults(func=measure)
 
@@ -91,7 +95,8 @@ def measure(args) -> int:
         try:
             for sp in spacings:
                 rows.append(measure_one(browser, args.scene, sp, model, args.seconds,
-                                        args.warmup, solver_arg(args.solver)))
+                                        args.warmup, solver_arg(args.solver),
+                                        truth=not args.hide_truth))
                 r = rows[-1]
                 print(f"{r['scene']} N={r['n']}: page {r['fps']:.2f} FPS "
                       f"(received {r['receive_fps']:.2f}/s), {r['bytes_per_frame'] / 1024:.1f} kB"

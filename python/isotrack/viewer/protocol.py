@@ -177,7 +177,8 @@ class CommandError(ValueError):
     """A client message that is not a valid command; the message goes back to the client."""
 
 
-#: type → {field: kind}; kind "num" (finite int/float, not bool) or "str".
+#: type → {field: kind}; kind "num" (finite int/float, not bool), "str" or "bool".
+#: `layers`: whether the page shows the ground-truth isoline (hidden, the server skips it).
 COMMANDS: dict[str, dict[str, str]] = {
     "drag": {"x": "num", "y": "num"},
     "drag_end": {},
@@ -189,6 +190,7 @@ COMMANDS: dict[str, dict[str, str]] = {
     "scene": {"name": "str"},
     "model": {"name": "str"},
     "color": {"by": "str"},
+    "layers": {"truth": "bool"},
 }
 
 
@@ -238,6 +240,9 @@ def parse_command(
                 v = math.inf
             if not math.isfinite(v):
                 raise CommandError(f"{kind}: field {name!r} must be finite")
+        elif want == "bool":
+            if not isinstance(v, bool):
+                raise CommandError(f"{kind}: field {name!r} must be true or false")
         elif not isinstance(v, str):
             raise CommandError(f"{kind}: field {name!r} must be a string")
         out[name] = v

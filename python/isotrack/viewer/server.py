@@ -130,6 +130,8 @@ class Session:
         self.scene = catalog.start_scene
         self.model_name = catalog.start_model
         self.color = "phi_hat"
+        # The page's ground-truth checkbox: hidden, its level set and isoline are not computed.
+        self.show_truth = True
         self.speed = DEFAULT_SPEED
         self.paused = False
         self.sim = None
@@ -198,7 +200,8 @@ class Session:
 
     def _state_message(self) -> dict:
         return {"type": "state", "scene": self.scene, "model": self.model_name,
-                "color": self.color, "speed": self.speed, "paused": self.paused}
+                "color": self.color, "speed": self.speed, "paused": self.paused,
+                "truth": self.show_truth}
 
     def _load_scene(self) -> None:
         from isotrack import Simulation
@@ -272,19 +275,27 @@ class Session:
             self.model_name = cmd["name"]
         elif t == "color":
             self.color = cmd["by"]
+        elif t == "layers":
+            self.show_truth = cmd["truth"]
         self._post(self._state_message())
         return True
 
     def _frame(self, sim_ms: float) -> bytes:
         sim = self.sim
         pos = sim.positions
-        out = self._tracker().frame(sim)
+        tracker = self._tracker()
+        # φ_i colours the particles without a model or by choice, and gives the paper
+        # model's RMSE; the ground-truth isoline only when the page shows it.
+        need_phi = (self.show_truth or self.color == "phi" or tracker.model is None
+                    or tracker.method != "splat")
+        out = tracker.frame(sim, phi=need_phi, truth=self.show_truth)
         t = out.times
-        phi, truth, phi_hat = out.phi, out.truth, out.phi_hat
+        phi, phi_hat = out.phi, out.phi_hat
+        truth: list[np.ndarray] = out.truth or []
         learned: list[np.ndarray] = out.learned or []
         rmse = math.nan
         flags = 0
-        if phi_hat is not None and self._tracker().method == "splat":
+        if phi_hat is not None and tracker.method == "splat":
             # A model of the surface distance predicts s_i / d, not φ_i: shown in metres, and
             # no RMSE against φ_i (they are different quantities).
             phi_hat = phi_hat * sim.params.d
@@ -292,7 +303,7 @@ class Session:
         elif phi_hat is not None:
             rmse = float(np.sqrt(np.mean((phi - phi_hat) ** 2))) if len(phi) else math.nan
             flags |= protocol.FLAG_HAS_MODEL
-        if phi_hat is not None and self.color == "phi_hat":
+        if phi_hat is not None and (self.color == "phi_hat" or phi is None):
             values = phi_hat
             flags |= protocol.FLAG_VALUE_IS_PHI_HAT
         else:
@@ -315,6 +326,7 @@ class Session:
             self._snapshot = {
                 "epoch": self.epoch, "frame": int(sim.frame), "time": float(sim.time),
                 "scene": self.scene, "model": self.model_name, "paused": self.paused,
+                "truth": self.show_truth,
                 "positions": np.array(pos), "velocities": np.array(sim.velocities),
                 "active": n_active, "max_active": self.max_active, "rmse": rmse,
                 "seq": self.seq, "bytes": len(data), "ms": dict(zip(protocol.STAGES, ms,

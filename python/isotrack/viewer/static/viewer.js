@@ -267,6 +267,9 @@
     while (box.childElementCount > 20) box.lastElementChild.remove();
   }
 
+  // Hidden, the ground truth is not computed at all (the server skips its stages).
+  function sendLayers() { send({ type: "layers", truth: $("show-truth").checked }); }
+
   function send(obj) {
     if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(obj));
   }
@@ -340,7 +343,11 @@
     const url = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws";
     ws = new WebSocket(url);
     ws.binaryType = "arraybuffer";
-    ws.onopen = () => { stats.connected = true; $("status").textContent = ""; };
+    ws.onopen = () => {
+      stats.connected = true;
+      $("status").textContent = "";
+      sendLayers();  // a reloaded page may come back with the box unticked
+    };
     ws.onmessage = (ev) => {
       if (typeof ev.data === "string") {
         try { onText(JSON.parse(ev.data)); } catch (e) { showMessage("bad message: " + e); }
@@ -386,7 +393,10 @@
   });
   for (const id of ["show-truth", "show-learned", "show-particles"]) {
     $(id).addEventListener("change", () => {
-      stats.showTruth = $("show-truth").checked;
+      if (stats.showTruth !== $("show-truth").checked) {
+        stats.showTruth = $("show-truth").checked;
+        sendLayers();
+      }
       stats.showLearned = $("show-learned").checked;
       dirty = true;
       render();
