@@ -122,37 +122,38 @@ fn lattice_wsum(d: f64, h: f64) -> f64 {
     s
 }
 
-/// The [`INVARIANT_FEATURES`] of every particle, row-major `(n, 10)` float32 in the input
-/// order. `density` and `pressure` are the solver's (one per particle).
+/// The [`INVARIANT_FEATURES`] of every particle, row-major `(n, INVARIANT_FEATURES.len())`
+/// float32 in the input order. `density` and `pressure` are the solver's (one per particle).
 pub fn invariant_features(
     positions: &[[f64; 2]],
     density: &[f32],
     pressure: &[f32],
     fp: FeatureParams,
 ) -> Result<Vec<f32>> {
-    checked_features(positions, density, pressure, fp, None)
+    check_positions(positions)?;
+    check_inputs(positions.len(), density, pressure, fp, None)?;
+    // Cells of half the radius: fewer candidates per query.
+    let index = PointIndex::with_reach(positions, WIDE * fp.h, 2);
+    Ok(features_with(&index, positions, density, pressure, fp, None))
 }
 
-/// The checks every entry point makes, then the features of `which` (all when `None`).
-fn checked_features(
-    positions: &[[f64; 2]],
+/// The checks of the features' inputs but the positions' (checked once by the caller): one
+/// density and pressure per particle, finite for the particles `which` (all when `None`;
+/// indices in range).
+pub(crate) fn check_inputs(
+    n: usize,
     density: &[f32],
     pressure: &[f32],
     fp: FeatureParams,
     which: Option<&[u32]>,
-) -> Result<Vec<f32>> {
-    check_positions(positions)?;
+) -> Result<()> {
     fp.validate()?;
-    let n = positions.len();
     if density.len() != n || pressure.len() != n {
         return Err(invalid(format!(
             "density ({}) and pressure ({}) need one value per particle ({n})",
             density.len(),
             pressure.len()
         )));
-    }
-    if let Some(&i) = which.unwrap_or(&[]).iter().find(|&&i| i as usize >= n) {
-        return Err(invalid(format!("particle {i} is out of range ({n} particles)")));
     }
     // Only the particles whose features are computed have their density and pressure read.
     let bad = |i: usize| !(density[i].is_finite() && pressure[i].is_finite());
@@ -166,13 +167,7 @@ fn checked_features(
             density[i], pressure[i]
         )));
     }
-    // Cells of half the radius (fewer candidates per query); for some particles, only their
-    // neighbourhoods are indexed (the same sums, in the same order, as on the whole index).
-    let index = match which {
-        Some(w) => PointIndex::around(positions, WIDE * fp.h, 2, w),
-        None => PointIndex::with_reach(positions, WIDE * fp.h, 2),
-    };
-    Ok(features_with(&index, positions, density, pressure, fp, which))
+    Ok(())
 }
 
 /// The fluid neighbour count (self excluded, within `h`) of a particle deep in a full square
@@ -189,17 +184,6 @@ pub fn lattice_count(d: f64, h: f64) -> i32 {
         }
     }
     c
-}
-
-/// As [`invariant_features`] for the particles `which` only (rows in that order).
-pub fn invariant_features_of(
-    positions: &[[f64; 2]],
-    density: &[f32],
-    pressure: &[f32],
-    fp: FeatureParams,
-    which: &[u32],
-) -> Result<Vec<f32>> {
-    checked_features(positions, density, pressure, fp, Some(which))
 }
 
 /// As [`invariant_features`] with an index built for radius `≥ WIDE · h`, for every particle
@@ -391,26 +375,8 @@ mod tests {
     }
 
     #[test]
-    fn a_subset_gets_the_rows_of_the_full_call_and_the_lattice_count_is_twenty() {
-        let d = 0.02;
-        let pts = lattice(15, 12, d, [0.1, 0.2]);
-        let n = pts.len();
-        let fp = FeatureParams {
-            d,
-            h: 2.8 * d,
-            rho0: 1000.0,
-            k: 2000.0,
-        };
-        let (rho, p) = (vec![1000.0; n], vec![3.0; n]);
-        let all = invariant_features(&pts, &rho, &p, fp).unwrap();
-        let which = [7u32, 0, 90, 179];
-        let sub = invariant_features_of(&pts, &rho, &p, fp, &which).unwrap();
-        for (r, &i) in which.iter().enumerate() {
-            let w = INVARIANT_FEATURES.len();
-            assert_eq!(&sub[r * w..(r + 1) * w], &all[i as usize * w..(i as usize + 1) * w]);
-        }
-        assert!(invariant_features_of(&pts, &rho, &p, fp, &[n as u32]).is_err());
-        assert_eq!(lattice_count(d, 2.8 * d), 20);
+    fn the_lattice_count_is_twenty_at_the_default_support() {
+        assert_eq!(lattice_count(0.02, 2.8 * 0.02), 20);
     }
 
     #[test]

@@ -207,7 +207,15 @@ impl PointIndex {
     /// on the whole index (bit-identical sums) while only the neighbourhoods of the centres
     /// are sorted.
     pub fn around(points: &[[f64; 2]], radius: f64, reach: usize, centres: &[u32]) -> Self {
+        Self::around_cells(points, radius, reach, reach, centres)
+    }
+
+    /// As [`PointIndex::around`], holding the cells within `margin ≥ reach` cells of a
+    /// centre's: queries from any point in the cells within `margin − reach` of a centre's find
+    /// what they would on the whole index.
+    pub fn around_cells(points: &[[f64; 2]], radius: f64, reach: usize, margin: usize, centres: &[u32]) -> Self {
         assert!((1..=2).contains(&reach), "reach {reach} is not 1 or 2");
+        assert!(margin >= reach, "margin {margin} is below reach {reach}");
         let (lo, hi) = bounds(points);
         let grid = CellGrid::covering(lo, hi, radius / reach as f64);
         let (nx, ny) = (grid.nx, grid.ny);
@@ -215,8 +223,8 @@ impl PointIndex {
         for &c in centres {
             let p = points[c as usize];
             let (cx, cy) = grid.cell_xy(p[0], p[1]);
-            for y in cy.saturating_sub(reach)..=(cy + reach).min(ny - 1) {
-                near[y * nx + cx.saturating_sub(reach)..=y * nx + (cx + reach).min(nx - 1)]
+            for y in cy.saturating_sub(margin)..=(cy + margin).min(ny - 1) {
+                near[y * nx + cx.saturating_sub(margin)..=y * nx + (cx + margin).min(nx - 1)]
                     .iter_mut()
                     .for_each(|m| *m = true);
             }
@@ -247,9 +255,25 @@ impl PointIndex {
 
     /// Calls `f(input_index, squared_distance)` for every point with `|p − q| < radius`.
     #[inline]
-    pub fn for_each_within(&self, q: [f64; 2], radius: f64, mut f: impl FnMut(usize, f64)) {
+    pub fn for_each_within(&self, q: [f64; 2], radius: f64, f: impl FnMut(usize, f64)) {
+        self.for_each_in_cells(q, radius, self.reach, f)
+    }
+
+    /// The cells a query of `radius` needs to scan around its own (`radius ≤ cells · cell`):
+    /// fewer than the index's reach for a query smaller than the index's radius.
+    pub fn cells_for(&self, radius: f64) -> usize {
+        (1..=self.reach)
+            .find(|&k| radius <= k as f64 * self.grid.cell)
+            .unwrap_or_else(|| panic!("radius {radius} is beyond this index's cells"))
+    }
+
+    /// As [`PointIndex::for_each_within`], scanning `cells` cells around the query's (at
+    /// least [`PointIndex::cells_for`] the radius).
+    #[inline]
+    pub fn for_each_in_cells(&self, q: [f64; 2], radius: f64, cells: usize, mut f: impl FnMut(usize, f64)) {
+        debug_assert!(cells <= self.reach && radius <= cells as f64 * self.grid.cell);
         let r2 = radius * radius;
-        for s in self.grid.ranges_within(q[0], q[1], self.reach).iter() {
+        for s in self.grid.ranges_within(q[0], q[1], cells).iter() {
             let p = self.sorted[s as usize];
             let dx = p[0] - q[0];
             let dy = p[1] - q[1];

@@ -10,7 +10,9 @@
 
 use crate::contour::{isolines, Polyline};
 use crate::error::{invalid, Result};
-use crate::features::{invariant_features, invariant_features_of, lattice_count, FeatureParams, INVARIANT_FEATURES};
+use crate::features::{
+    check_inputs, features_with, invariant_features, lattice_count, FeatureParams, INVARIANT_FEATURES, WIDE,
+};
 use crate::surface::{splat_grid, splat_isolines_checked, S_CLIP};
 
 /// How many neighbours below a full lattice's count a particle may miss and still count
@@ -36,18 +38,7 @@ use std::time::Instant;
 /// at support `h`; `neighbors` are the frame's counts) and those within `ASK_REACH · d` of
 /// one. The same rule picks a surface dataset's rows (`dataset --preset surface`).
 pub fn asked_particles(pos: &[[f64; 2]], neighbors: &[i32], d: f64, h: f64) -> Result<Vec<bool>> {
-    if neighbors.len() != pos.len() {
-        return Err(invalid(format!(
-            "{} neighbour counts for {} particles",
-            neighbors.len(),
-            pos.len()
-        )));
-    }
-    if !(d.is_finite() && d > 0.0 && h.is_finite() && h > 0.0) {
-        return Err(invalid(format!(
-            "d and h must be positive finite lengths, got {d} and {h}"
-        )));
-    }
+    check_neighbors(pos.len(), neighbors, d, h)?;
     check_positions(pos)?;
     let full = lattice_count(d, h) - DEEP_MARGIN;
     let mut asked: Vec<bool> = neighbors.iter().map(|&c| c < full).collect();
@@ -61,6 +52,72 @@ pub fn asked_particles(pos: &[[f64; 2]], neighbors: &[i32], d: f64, h: f64) -> R
         index.for_each_within(pos[c as usize], reach, |j, _| asked[j] = true);
     }
     Ok(asked)
+}
+
+/// The particles a surface model is asked about ([`asked_particles`], in particle order) and
+/// their [`INVARIANT_FEATURES`] rows, from one neighbour index: the features' (cells of
+/// `WIDE · h / 2`), holding only the cells within reach of a partial neighbourhood. An asked
+/// particle lies within `ASK_REACH · d` of a partial one, so within `a` cells of its cell, and
+/// its features scan 2 cells around its own: the index holds the `2 + a` cells around every
+/// partial one, which gives both queries what the whole index would (the same features, bit for
+/// bit, as [`invariant_features`] of the whole frame; the same asked set).
+pub fn asked_features(
+    pos: &[[f64; 2]],
+    neighbors: &[i32],
+    density: &[f32],
+    pressure: &[f32],
+    fp: FeatureParams,
+) -> Result<(Vec<u32>, Vec<f32>)> {
+    check_positions(pos)?;
+    check_neighbors(pos.len(), neighbors, fp.d, fp.h)?;
+    check_inputs(pos.len(), density, pressure, fp, Some(&[]))?;
+    let full = lattice_count(fp.d, fp.h) - DEEP_MARGIN;
+    let partial: Vec<u32> = (0..pos.len() as u32)
+        .filter(|&i| neighbors[i as usize] < full)
+        .collect();
+    let wide = WIDE * fp.h;
+    let reach = ASK_REACH * fp.d;
+    let cells = (reach / (0.5 * wide)).ceil() as usize;
+    if partial.is_empty() {
+        return Ok((Vec::new(), Vec::new()));
+    }
+    if cells > 2 {
+        // A support so small against d (h < 0.94 d) that the asked reach spans more than two
+        // of the features' cells: the asked set and its features from indices of their own.
+        let asked = asked_particles(pos, neighbors, fp.d, fp.h)?;
+        let which: Vec<u32> = (0..pos.len() as u32).filter(|&i| asked[i as usize]).collect();
+        check_inputs(pos.len(), density, pressure, fp, Some(&which))?;
+        let index = PointIndex::around(pos, wide, 2, &which);
+        let x = features_with(&index, pos, density, pressure, fp, Some(&which));
+        return Ok((which, x));
+    }
+    let index = PointIndex::around_cells(pos, wide, 2, 2 + cells, &partial);
+    let scan = index.cells_for(reach);
+    let mut asked = vec![false; pos.len()];
+    for &c in &partial {
+        asked[c as usize] = true;
+        index.for_each_in_cells(pos[c as usize], reach, scan, |j, _| asked[j] = true);
+    }
+    let which: Vec<u32> = (0..pos.len() as u32).filter(|&i| asked[i as usize]).collect();
+    check_inputs(pos.len(), density, pressure, fp, Some(&which))?;
+    let x = features_with(&index, pos, density, pressure, fp, Some(&which));
+    Ok((which, x))
+}
+
+/// One neighbour count per particle, and a spacing and support that are positive lengths.
+fn check_neighbors(n: usize, neighbors: &[i32], d: f64, h: f64) -> Result<()> {
+    if neighbors.len() != n {
+        return Err(invalid(format!(
+            "{} neighbour counts for {n} particles",
+            neighbors.len()
+        )));
+    }
+    if !(d.is_finite() && d > 0.0 && h.is_finite() && h > 0.0) {
+        return Err(invalid(format!(
+            "d and h must be positive finite lengths, got {d} and {h}"
+        )));
+    }
+    Ok(())
 }
 
 /// What a tracker needs to know once: the particle radius `r` and Zhu–Bridson radius `R`
@@ -202,26 +259,19 @@ impl Tracker {
         Ok(Tracker { settings, model })
     }
 
-    /// For a model of the surface distance: the particles it is asked about
-    /// ([`asked_particles`]); `None` for other models (asked about every particle).
-    fn asked(&self, m: &Model, p: &FrameParticles, pos: &[[f64; 2]]) -> Result<Option<Vec<u32>>> {
-        let Some(fp) = self.settings.features.filter(|_| m.target == "surface_distance") else {
-            return Ok(None);
-        };
-        let asked = asked_particles(pos, p.neighbors, fp.d, fp.h)?;
-        Ok(Some((0..pos.len() as u32).filter(|&i| asked[i as usize]).collect()))
-    }
-
-    /// The model's inputs for a frame, row-major `(n, k)` in its feature order, for the
-    /// particles `which` (all when `None`).
-    fn model_inputs(&self, m: &Model, p: &FrameParticles, pos: &[[f64; 2]], which: Option<&[u32]>) -> Result<Vec<f32>> {
+    /// The model's inputs for a frame, row-major `(n, k)` in its feature order, and the
+    /// particles they are of: for a model of the surface distance, those it is asked about
+    /// ([`asked_features`]); for other models every particle (`None`).
+    fn model_inputs(&self, m: &Model, p: &FrameParticles, pos: &[[f64; 2]]) -> Result<(Option<Vec<u32>>, Vec<f32>)> {
         if m.feature_set != "invariant" {
-            return frame_features(p, &m.features);
+            return Ok((None, frame_features(p, &m.features)?));
         }
         let fp = self.settings.features.expect("checked in new");
-        let all = match which {
-            Some(w) => invariant_features_of(pos, p.density, p.pressure, fp, w)?,
-            None => invariant_features(pos, p.density, p.pressure, fp)?,
+        let (which, all) = if m.target == "surface_distance" {
+            let (w, x) = asked_features(pos, p.neighbors, p.density, p.pressure, fp)?;
+            (Some(w), x)
+        } else {
+            (None, invariant_features(pos, p.density, p.pressure, fp)?)
         };
         let w = INVARIANT_FEATURES.len();
         let cols: Vec<usize> = m
@@ -229,13 +279,13 @@ impl Tracker {
             .iter()
             .map(|f| INVARIANT_FEATURES.iter().position(|g| g == f).expect("checked on load"))
             .collect();
-        let mut x = vec![0f32; which.map_or(pos.len(), <[u32]>::len) * cols.len()];
+        let mut x = vec![0f32; all.len() / w * cols.len()];
         for (row, src) in x.chunks_mut(cols.len()).zip(all.chunks(w)) {
             for (o, &c) in row.iter_mut().zip(&cols) {
                 *o = src[c];
             }
         }
-        Ok(x)
+        Ok((which, x))
     }
 
     pub fn settings(&self) -> &TrackerSettings {
@@ -298,11 +348,11 @@ impl Tracker {
                         invalid("the learned stages need a model (the tracker has none) or given values")
                     })?;
                     let t = Instant::now();
-                    // A surface model skips the deep particles (a full fluid neighbourhood
-                    // and none but full ones within `ASK_REACH`): they lie deeper than the
-                    // splat's gate, so they carry the clip without features or inference.
-                    let which = self.asked(m, p, &pos)?;
-                    let x = self.model_inputs(m, p, &pos, which.as_deref())?;
+                    // A surface model of the invariant features skips the deep particles (a
+                    // full fluid neighbourhood and none but full ones within `ASK_REACH`):
+                    // they lie deeper than the splat's gate, so they carry the clip without
+                    // features or inference.
+                    let (which, x) = self.model_inputs(m, p, &pos)?;
                     out.times.features = t.elapsed().as_secs_f64();
                     let t = Instant::now();
                     let mut y = vec![0.0f32; which.as_ref().map_or(n, Vec::len)];
@@ -640,5 +690,106 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("particle 5"));
+    }
+
+    /// A jittered pool with a splash above it and the true neighbour counts at `h`.
+    fn splash(d: f64, h: f64, seed: u64) -> (Vec<[f64; 2]>, Vec<i32>) {
+        let mut state = seed;
+        let mut jitter = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.3 * d
+        };
+        let mut pos = Vec::new();
+        for j in 0..18 {
+            for i in 0..50 {
+                pos.push([i as f64 * d + jitter(), j as f64 * d + jitter()]);
+            }
+        }
+        for k in 0..40 {
+            let a = k as f64 * 0.7;
+            pos.push([0.5 + (4.0 + a.sin()) * d * a.cos(), 0.6 + (4.0 + a.sin()) * d * a.sin()]);
+        }
+        let idx = PointIndex::new(&pos, h);
+        let nb = pos
+            .iter()
+            .map(|&q| {
+                let mut c = -1;
+                idx.for_each_within(q, h, |_, _| c += 1);
+                c
+            })
+            .collect();
+        (pos, nb)
+    }
+
+    #[test]
+    fn asked_features_are_the_asked_rows_of_the_whole_frames_features_bit_for_bit() {
+        let d = 0.02;
+        for (h, seed) in [(2.8 * d, 1), (2.8 * d, 2), (2.0 * d, 3), (4.0 * d, 4)] {
+            let (pos, nb) = splash(d, h, seed);
+            let n = pos.len();
+            let rho: Vec<f32> = (0..n).map(|i| 990.0 + (i % 7) as f32).collect();
+            let p: Vec<f32> = (0..n).map(|i| (i % 5) as f32 * 3.0).collect();
+            let fp = FeatureParams {
+                d,
+                h,
+                rho0: 1000.0,
+                k: 2000.0,
+            };
+            let asked = asked_particles(&pos, &nb, d, h).unwrap();
+            let (which, x) = asked_features(&pos, &nb, &rho, &p, fp).unwrap();
+            let expected: Vec<u32> = (0..n as u32).filter(|&i| asked[i as usize]).collect();
+            assert_eq!(which, expected, "h = {h}");
+            assert!(
+                which.len() > 50 && which.len() < n,
+                "{} of {n} asked at h = {h}",
+                which.len()
+            );
+            let all = invariant_features(&pos, &rho, &p, fp).unwrap();
+            let w = INVARIANT_FEATURES.len();
+            for (r, &i) in which.iter().enumerate() {
+                let i = i as usize;
+                assert_eq!(x[r * w..(r + 1) * w], all[i * w..(i + 1) * w], "particle {i}, h = {h}");
+            }
+            // Only the asked particles' density is read: a NaN deep down is no error.
+            let deep = (0..n).find(|&i| !asked[i]).unwrap();
+            let mut bad = rho.clone();
+            bad[deep] = f32::NAN;
+            assert!(asked_features(&pos, &nb, &bad, &p, fp).is_ok());
+            bad[which[0] as usize] = f32::NAN;
+            let e = asked_features(&pos, &nb, &bad, &p, fp).unwrap_err().to_string();
+            assert!(e.contains(&format!("particle {}", which[0])), "{e}");
+        }
+    }
+
+    #[test]
+    fn asked_features_at_a_support_below_the_spacing_and_without_a_surface() {
+        // h = 0.9 d: the asked reach spans three of the features' cells (the separate indices);
+        // every count below the (zero) lattice count is partial.
+        let d = 0.02;
+        let fp = FeatureParams {
+            d,
+            h: 0.9 * d,
+            rho0: 1000.0,
+            k: 2000.0,
+        };
+        let (pos, _) = splash(d, 2.8 * d, 5);
+        let n = pos.len();
+        let (rho, p) = (vec![1000.0f32; n], vec![0.0f32; n]);
+        let (which, x) = asked_features(&pos, &vec![-3; n], &rho, &p, fp).unwrap();
+        assert_eq!(which, (0..n as u32).collect::<Vec<_>>());
+        assert_eq!(x, invariant_features(&pos, &rho, &p, fp).unwrap());
+        // No partial neighbourhood: nobody is asked.
+        let (which, x) = asked_features(&pos, &vec![50; n], &rho, &p, fp).unwrap();
+        assert!(which.is_empty() && x.is_empty());
+        assert!(asked_features(&pos, &vec![50; n - 1], &rho, &p, fp)
+            .unwrap_err()
+            .to_string()
+            .contains("neighbour counts"));
+        assert!(asked_features(&pos, &vec![50; n], &rho[1..], &p, fp)
+            .unwrap_err()
+            .to_string()
+            .contains("one value per particle"));
     }
 }
