@@ -3,7 +3,7 @@
 //! m/s, time s, density kg/m² (2D), pressure kg/s² (2D: force per unit length, the unit of
 //! WCSPH's `p = k(ρ − ρ0)`).
 //!
-//! One call of [`Simulation::pbf_step`] is one substep:
+//! One call of `Simulation::pbf_step` is one substep:
 //! 1. the time step from the velocity CFL, `dt = min(frame_dt / MIN_SUBSTEPS,
 //!    CFL · h / (v_max + |g| dt))`, clipped so frames land exactly on multiples of `frame_dt`
 //!    (no sound speed: the constraint solve replaces the stiff equation of state);
