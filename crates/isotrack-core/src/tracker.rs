@@ -40,18 +40,30 @@ use std::time::Instant;
 pub fn asked_particles(pos: &[[f64; 2]], neighbors: &[i32], d: f64, h: f64) -> Result<Vec<bool>> {
     check_neighbors(pos.len(), neighbors, d, h)?;
     check_positions(pos)?;
-    let full = lattice_count(d, h) - DEEP_MARGIN;
-    let mut asked: Vec<bool> = neighbors.iter().map(|&c| c < full).collect();
-    let partial: Vec<u32> = (0..asked.len() as u32).filter(|&i| asked[i as usize]).collect();
-    if partial.is_empty() || partial.len() == asked.len() {
-        return Ok(asked);
-    }
+    let partial = partial_particles(neighbors, d, h);
     let reach = ASK_REACH * d;
     let index = PointIndex::around(pos, reach, 1, &partial);
-    for &c in &partial {
-        index.for_each_within(pos[c as usize], reach, |j, _| asked[j] = true);
+    Ok(asked_near(&index, pos, &partial, reach))
+}
+
+/// The particles with a partial fluid neighbourhood (`N < lattice count − DEEP_MARGIN`).
+fn partial_particles(neighbors: &[i32], d: f64, h: f64) -> Vec<u32> {
+    let full = lattice_count(d, h) - DEEP_MARGIN;
+    (0..neighbors.len() as u32)
+        .filter(|&i| neighbors[i as usize] < full)
+        .collect()
+}
+
+/// The `partial` particles and those within `reach` of one, on an index holding their
+/// neighbourhoods (cells of at least `reach / 2`).
+fn asked_near(index: &PointIndex, pos: &[[f64; 2]], partial: &[u32], reach: f64) -> Vec<bool> {
+    let scan = index.cells_for(reach);
+    let mut asked = vec![false; pos.len()];
+    for &c in partial {
+        asked[c as usize] = true;
+        index.for_each_in_cells(pos[c as usize], reach, scan, |j, _| asked[j] = true);
     }
-    Ok(asked)
+    asked
 }
 
 /// The particles a surface model is asked about ([`asked_particles`], in particle order) and
@@ -70,35 +82,20 @@ pub fn asked_features(
 ) -> Result<(Vec<u32>, Vec<f32>)> {
     check_positions(pos)?;
     check_neighbors(pos.len(), neighbors, fp.d, fp.h)?;
-    check_inputs(pos.len(), density, pressure, fp, Some(&[]))?;
-    let full = lattice_count(fp.d, fp.h) - DEEP_MARGIN;
-    let partial: Vec<u32> = (0..pos.len() as u32)
-        .filter(|&i| neighbors[i as usize] < full)
-        .collect();
-    let wide = WIDE * fp.h;
-    let reach = ASK_REACH * fp.d;
+    let partial = partial_particles(neighbors, fp.d, fp.h);
+    let (wide, reach) = (WIDE * fp.h, ASK_REACH * fp.d);
     let cells = (reach / (0.5 * wide)).ceil() as usize;
-    if partial.is_empty() {
-        return Ok((Vec::new(), Vec::new()));
-    }
-    if cells > 2 {
+    let indices = |asked: Vec<bool>| -> Vec<u32> { (0..pos.len() as u32).filter(|&i| asked[i as usize]).collect() };
+    let (index, which) = if cells <= 2 {
+        let index = PointIndex::around_cells(pos, wide, 2, 2 + cells, &partial);
+        let which = indices(asked_near(&index, pos, &partial, reach));
+        (index, which)
+    } else {
         // A support so small against d (h < 0.94 d) that the asked reach spans more than two
-        // of the features' cells: the asked set and its features from indices of their own.
-        let asked = asked_particles(pos, neighbors, fp.d, fp.h)?;
-        let which: Vec<u32> = (0..pos.len() as u32).filter(|&i| asked[i as usize]).collect();
-        check_inputs(pos.len(), density, pressure, fp, Some(&which))?;
-        let index = PointIndex::around(pos, wide, 2, &which);
-        let x = features_with(&index, pos, density, pressure, fp, Some(&which));
-        return Ok((which, x));
-    }
-    let index = PointIndex::around_cells(pos, wide, 2, 2 + cells, &partial);
-    let scan = index.cells_for(reach);
-    let mut asked = vec![false; pos.len()];
-    for &c in &partial {
-        asked[c as usize] = true;
-        index.for_each_in_cells(pos[c as usize], reach, scan, |j, _| asked[j] = true);
-    }
-    let which: Vec<u32> = (0..pos.len() as u32).filter(|&i| asked[i as usize]).collect();
+        // of the features' cells: the asked set and the features from indices of their own.
+        let which = indices(asked_particles(pos, neighbors, fp.d, fp.h)?);
+        (PointIndex::around(pos, wide, 2, &which), which)
+    };
     check_inputs(pos.len(), density, pressure, fp, Some(&which))?;
     let x = features_with(&index, pos, density, pressure, fp, Some(&which));
     Ok((which, x))
