@@ -133,15 +133,16 @@ OFFSET_XTOL_D = 1e-3
 
 
 def fit_offset(runs, predict_run: Callable, d: float, max_frames=12, frame_span=600,
-               target: str = "phi_zb") -> float:
+               target: str = "phi_zb", grid: int | None = None) -> float:
     """The calibration offset c (metres; units of d for the surface distance) minimising the mean symmetric isoline distance to
     ground truth over `max_frames` frames spread over the first `frame_span` frames of the
     training runs (design.md §2; the paper added 0.1). A coarse grid over OFFSET_BOUNDS_D finds
     the basin (the objective is piecewise smooth, not convex), then a bounded scalar
     minimisation refines it to OFFSET_XTOL_D·d. The span bounds the cost of the LSTM, whose
-    predictions at frame k need the rollout over every frame before it."""
+    predictions at frame k need the rollout over every frame before it. `grid`: points of the
+    coarse grid (default OFFSET_GRID, SURFACE_OFFSET_GRID for the surface distance)."""
     objective = _offset_objective(runs, predict_run, max_frames, frame_span, method_of(target))
-    return _minimise_offset(objective, d, target)
+    return _minimise_offset(objective, d, target, grid)
 
 
 def _offset_objective(runs, predict_run, max_frames, frame_span, method) -> Callable[[float], float]:
@@ -167,12 +168,13 @@ def _offset_objective(runs, predict_run, max_frames, frame_span, method) -> Call
     return objective
 
 
-def _minimise_offset(objective: Callable[[float], float], d: float, target: str = "phi_zb") -> float:
+def _minimise_offset(objective: Callable[[float], float], d: float, target: str = "phi_zb",
+                     points: int | None = None) -> float:
     from scipy.optimize import minimize_scalar
 
     surface = target == "surface_distance"
     lo, hi = SURFACE_OFFSET_BOUNDS_D if surface else OFFSET_BOUNDS_D
-    grid = np.linspace(lo, hi, SURFACE_OFFSET_GRID if surface else OFFSET_GRID)
+    grid = np.linspace(lo, hi, points or (SURFACE_OFFSET_GRID if surface else OFFSET_GRID))
     # The surface distance and its offset are in units of d (one model, any spacing).
     unit = 1.0 if surface else d
     scores = [objective(c * unit) for c in grid]
@@ -184,7 +186,8 @@ def _minimise_offset(objective: Callable[[float], float], d: float, target: str 
     return best * unit
 
 
-def fit_baselines(runs, d: float, max_frames=12, frame_span=600, target: str = "phi_zb") -> list[Predictor]:
+def fit_baselines(runs, d: float, max_frames=12, frame_span=600, target: str = "phi_zb",
+                  grid: int | None = None) -> list[Predictor]:
     """The `constant` and `exact` baselines of a target fitted on training runs as the
     models are: the constant's value is the mean target over the fitting frames (the
     least-squares constant) and each baseline's offset c is fitted by `fit_offset`. With
@@ -200,9 +203,9 @@ def fit_baselines(runs, d: float, max_frames=12, frame_span=600, target: str = "
                 vals.append(np.concatenate([f["phi"][int(k)] for k in ks]))
     value = float(np.mean(np.concatenate(vals)))
     const = constant_predictor(value, target=target)
-    const.offset_c = fit_offset(runs, const.predict, d, max_frames, frame_span, target)
+    const.offset_c = fit_offset(runs, const.predict, d, max_frames, frame_span, target, grid)
     exact = exact_surface_predictor() if target == "surface_distance" else ground_truth_predictor()
-    exact.offset_c = fit_offset(runs, exact.predict, d, max_frames, frame_span, target)
+    exact.offset_c = fit_offset(runs, exact.predict, d, max_frames, frame_span, target, grid)
     return [const, exact]
 
 
@@ -284,7 +287,7 @@ def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: i
 def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_frames=None,
                    dx_factor=DX_FACTOR, animate=True, progress=True) -> dict:
     """All metrics and pictures of one scene; returns {model: summary row}."""
-    from .render import animate_run, frame_figure
+    from .render import animate_run, frame_figure, frame_title, layout_of, set_learned
 
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, list[dict]] = {p.name: [] for p in predictors}
@@ -336,14 +339,22 @@ def evaluate_scene(run: Path, predictors: list[Predictor], out: Path, overlay_fr
         _write_rows(out / f"{scene}_metrics.csv", rows)
         _rmse_plot(out / f"{scene}_rmse.png", scene, rows)
         ks = overlay_frames if overlay_frames is not None else sorted({n // 4, n // 2, n - 1})
+        layout = None
         for k in [k for k in ks if 0 <= k < n]:
             fr = read_frame(f, k)
             _, gl = truth(fr)
+            fig = None
             for p in predictors:
-                fig, _ = frame_figure(fr, scene, obstacles, color_by="plain", lines_black=gl,
-                                      lines_red=learned(fr, p, k)[1],
-                                      title_extra=f" — {p.name} (red) vs ground truth (black)")
+                red = learned(fr, p, k)[1]
+                extra = f" — {p.name} (red) vs ground truth (black)"
+                if fig is None:
+                    fig, ax = frame_figure(fr, scene, obstacles, color_by="plain", lines_black=gl,
+                                           lines_red=red, title_extra=extra, layout=layout)
+                    layout = layout or layout_of(fig)
+                else:
+                    set_learned(ax, red, frame_title(fr, scene, extra))
                 fig.savefig(out / f"{scene}_{p.name}_{k:05d}.png")
+            if fig is not None:
                 plt.close(fig)
         if animate and predictors:
             main = next((p for p in predictors if p.name == "proposed"), predictors[0])

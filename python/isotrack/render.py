@@ -36,14 +36,37 @@ def draw_scene(ax, domain, obstacles) -> None:
     ax.set_aspect("equal")
 
 
-def draw_lines(ax, lines, color, lw=1.2, label=None):
+def draw_lines(ax, lines, color, lw=1.2, label=None, gid=None):
     for k, line in enumerate(lines):
-        ax.plot(line[:, 0], line[:, 1], color=color, lw=lw, label=label if k == 0 else None)
+        ax.plot(line[:, 0], line[:, 1], color=color, lw=lw, label=label if k == 0 else None,
+                gid=gid)
+
+
+LEARNED_COLOR = "#e0301e"
+
+
+def frame_title(frame, scene: str, title_extra: str = "") -> str:
+    return f"{scene} — t = {frame.time:.2f} s{title_extra}"
+
+
+def set_learned(ax, lines, title: str) -> None:
+    """Swap the learned (red) isolines and the title of a `frame_figure`: the figure of one
+    frame drawn for model after model, without building it again (its ticks and layout were
+    most of a figure's cost). The picture equals a new `frame_figure` of the same lines."""
+    for line in [ln for ln in ax.lines if ln.get_gid() == "learned"]:
+        line.remove()
+    draw_lines(ax, lines, LEARNED_COLOR, label="learned", gid="learned")
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize=8)
 
 
 def frame_figure(frame, scene: str, obstacles, color_by="phi", lines_black=None, lines_red=None,
-                 title_extra: str = ""):
-    """A figure of one frame; returns (fig, ax)."""
+                 title_extra: str = "", layout: dict | None = None):
+    """A figure of one frame; returns (fig, ax).
+
+    `layout` (the `layout_of` an earlier figure of the same scene and kind) places the axes
+    without `tight_layout`, which was most of the cost of a figure (~0.15 s of ~0.2 s): a
+    series of frames of one scene measures it once."""
     p = frame.params
     x0, y0, x1, y1 = p.domain
     fig, ax = plt.subplots(figsize=(9, 9 * (y1 - y0) / (x1 - x0) + 0.8), dpi=110)
@@ -70,14 +93,23 @@ def frame_figure(frame, scene: str, obstacles, color_by="phi", lines_black=None,
     if lines_black is not None:
         draw_lines(ax, lines_black, "black", label="ground truth (Zhu–Bridson)")
     if lines_red is not None:
-        draw_lines(ax, lines_red, "#e0301e", label="learned")
-    ax.set_title(f"{scene} — t = {frame.time:.2f} s{title_extra}")
+        draw_lines(ax, lines_red, LEARNED_COLOR, label="learned", gid="learned")
+    ax.set_title(frame_title(frame, scene, title_extra))
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     if lines_black is not None or lines_red is not None:
         ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
+    if layout is None:
+        fig.tight_layout()
+    else:
+        fig.subplots_adjust(**layout)
     return fig, ax
+
+
+def layout_of(fig) -> dict:
+    """The subplot parameters of a laid-out figure, for `frame_figure(layout=...)`."""
+    sp = fig.subplotpars
+    return {k: getattr(sp, k) for k in ("left", "right", "bottom", "top", "wspace", "hspace")}
 
 
 def render_run(run, out, frames=None, animate=False, dx_factor=DX_FACTOR, progress=True,
@@ -96,11 +128,14 @@ def render_run(run, out, frames=None, animate=False, dx_factor=DX_FACTOR, progre
         bad = [k for k in ks if not 0 <= k < n]
         if bad:
             raise ValueError(f"frame(s) {bad} out of range: the run has {n} completed frames")
+        layout = None
         with progress_bar(f"render {scene}", len(ks), progress) as bar:
             for k in ks:
                 fr = read_frame(f, k)
                 lines = ground_truth_isolines(fr, dx_factor)
-                fig, _ = frame_figure(fr, scene, obstacles, color_by=color_by, lines_black=lines)
+                fig, _ = frame_figure(fr, scene, obstacles, color_by=color_by, lines_black=lines,
+                                      layout=layout)
+                layout = layout or layout_of(fig)
                 path = out / f"{scene}_{k:05d}.png"
                 _atomic_save(fig, path)
                 plt.close(fig)
@@ -124,6 +159,7 @@ def animate_run(f, path: Path, obstacles, dx_factor=DX_FACTOR, max_frames=120, p
     scene = str(f.attrs["scene"])
     ks = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
     images = []
+    layout = None
     with progress_bar(f"animate {scene}", len(ks), progress) as bar:
         for k in ks:
             fr = read_frame(f, int(k))
@@ -132,7 +168,8 @@ def animate_run(f, path: Path, obstacles, dx_factor=DX_FACTOR, max_frames=120, p
             else:
                 (black, red), color_by = overlay(int(k), fr), "plain"
             fig, _ = frame_figure(fr, scene, obstacles, color_by=color_by, lines_black=black,
-                                  lines_red=red)
+                                  lines_red=red, layout=layout)
+            layout = layout or layout_of(fig)
             fig.canvas.draw()
             images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
             plt.close(fig)

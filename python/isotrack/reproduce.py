@@ -47,8 +47,10 @@ class Preset:
     # `seed_eval_frames` frames of each test scene, for every seed's models.
     seed_eval_frames: int = 120
     seed_eval_stride: int = 4
-    # Training frames the offset fit (models and baselines) scores.
+    # Training frames the offset fit (models and baselines) scores, and the points of its
+    # coarse grid (None: evaluate.OFFSET_GRID / SURFACE_OFFSET_GRID).
     offset_frames: int = 12
+    offset_grid: int | None = None
 
 
 PRESETS = {
@@ -66,7 +68,7 @@ PRESETS = {
     "quick": Preset(400, 150, 20, 10, 64, 3, 200_000, 30_000, (1500, 10_000)),
     # For the test suite: seconds.
     "tiny": Preset(16, 6, 2, 1, 8, 1, 5_000, 2_000, (1500,), lr=1e-3, seed_eval_frames=6,
-                   seed_eval_stride=2, offset_frames=3),
+                   seed_eval_stride=2, offset_frames=3, offset_grid=9),
 }
 
 ARCHS = ("linear", "one_layer", "proposed", "deep", "lstm")
@@ -166,7 +168,7 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
                       lr=P.lr, device=device, progress=progress, resume=True, seed=seed,
                       hidden_size=P.lstm_hidden,
                       max_samples=b["lstm_max_samples"] if lstm else P.max_samples)
-            ensure_offset(path, [train_run], d, P.offset_frames)
+            ensure_offset(path, [train_run], d, P.offset_frames, P.offset_grid)
             seed_models[seed][arch] = path
             _, meta = modelfile.load_model_file(path)
             row = {"seed": seed, "offset_c_d": meta["offset_c"] / d,
@@ -186,7 +188,8 @@ def reproduce(out, preset: str = "full", progress: bool = True, device: str = "a
     # interrupted study still has its main result.
     step("train")
     train_seed(0)
-    base_preds = ensure_baselines(models_dir / "baselines", [train_run], d, P.offset_frames)
+    base_preds = ensure_baselines(models_dir / "baselines", [train_run], d, P.offset_frames,
+                                  P.offset_grid)
 
     step("ablation")
     ablate_seed(0)
@@ -263,7 +266,7 @@ def budget(P: Preset, seed: int) -> dict:
             "lstm_max_samples": pick(P.seed_lstm_max_samples, P.lstm_max_samples)}
 
 
-def ensure_offset(path: Path, train_runs, d: float, max_frames: int) -> float:
+def ensure_offset(path: Path, train_runs, d: float, max_frames: int, grid: int | None = None) -> float:
     """Fit a model file's offset c on the training runs unless a fit is recorded beside it
     (`offsets.json` in its folder), then store it in the file; returns c (metres)."""
     from . import modelfile
@@ -272,7 +275,7 @@ def ensure_offset(path: Path, train_runs, d: float, max_frames: int) -> float:
     rec_path = path.parent / "offsets.json"
     rec = json.loads(rec_path.read_text()) if rec_path.exists() else {}
     if path.stem not in rec:
-        c = fit_offset(train_runs, model_predictor(path.stem, path).predict, d, max_frames)
+        c = fit_offset(train_runs, model_predictor(path.stem, path).predict, d, max_frames, grid=grid)
         modelfile.set_offset(path, c)
         rec[path.stem] = {"offset_c_m": c, "offset_c_d": c / d, "xatol_d": OFFSET_XTOL_D,
                           "frames": max_frames}
@@ -280,7 +283,7 @@ def ensure_offset(path: Path, train_runs, d: float, max_frames: int) -> float:
     return float(rec[path.stem]["offset_c_m"])
 
 
-def ensure_baselines(bdir: Path, train_runs, d: float, max_frames: int):
+def ensure_baselines(bdir: Path, train_runs, d: float, max_frames: int, grid: int | None = None):
     """The `constant` and `exact` predictors, fitted once on the training runs and recorded
     in `bdir/baselines.json`; the constant is also written as a model file
     (`bdir/constant.safetensors`) for the viewer, `track` and the C ABI."""
@@ -290,7 +293,7 @@ def ensure_baselines(bdir: Path, train_runs, d: float, max_frames: int):
     bdir.mkdir(parents=True, exist_ok=True)
     rec_path = bdir / "baselines.json"
     if not rec_path.exists():
-        const, exact = fit_baselines(train_runs, d, max_frames)
+        const, exact = fit_baselines(train_runs, d, max_frames, grid=grid)
         rec = {"constant": {"value_m": const.value, "offset_c_m": const.offset_c,
                             "value_d": const.value / d, "offset_c_d": const.offset_c / d},
                "exact": {"offset_c_m": exact.offset_c, "offset_c_d": exact.offset_c / d},

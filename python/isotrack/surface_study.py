@@ -100,9 +100,10 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
             train("proposed", data, path, epochs=epochs_of(P), lr=LR, device=device, progress=progress,
                   resume=True, seed=seed, max_samples=P.max_samples)
             pred = model_predictor(MODEL, path)
-            set_offset(path, fit_offset(train_runs, pred.predict, d, P.offset_frames, target=pred.target))
+            set_offset(path, fit_offset(train_runs, pred.predict, d, P.offset_frames, target=pred.target,
+                                        grid=P.offset_grid))
         models[seed] = path
-    const, exact = fit_baselines(train_runs, d, P.offset_frames, target="surface_distance")
+    const, exact = fit_baselines(train_runs, d, P.offset_frames, target="surface_distance", grid=P.offset_grid)
     rows = []
     for spacing in SPACINGS:
         for scene in TEST_SCENES:
