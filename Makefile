@@ -30,7 +30,7 @@ demo: setup ## simulate every built-in scene and write pictures to demo/
 test: setup test-rust test-py ## run all tests (Rust and Python)
 
 test-rust:
-	$(CARGO) test --release -q
+	$(CARGO) test --profile test-release -q
 
 test-py:
 	$(PY) -m pytest -q

@@ -42,11 +42,13 @@ def _run(cmd, timeout=120, **kw) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def libdir() -> Path:
-    r = _run(["cargo", "build", "--release", "-q", "-p", "isotrack-capi"], timeout=900, cwd=ROOT)
+    # The test suite's profile (release without LTO, Cargo.toml): `make test` has built the
+    # library's dependencies with it already.
+    r = _run(["cargo", "build", "--profile", "test-release", "-q", "-p", "isotrack-capi"], timeout=900, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     meta = _run(["cargo", "metadata", "--format-version", "1", "--no-deps"], cwd=ROOT)
     assert meta.returncode == 0, meta.stderr
-    d = Path(json.loads(meta.stdout)["target_directory"]) / "release"
+    d = Path(json.loads(meta.stdout)["target_directory"]) / "test-release"
     assert (d / "libisotrack_capi.a").is_file() and (d / "libisotrack_capi.so").is_file()
     return d
 

@@ -619,7 +619,8 @@ def bench_surface(model_path: Path, sizes, repeats: int) -> list[dict]:
     on the band's tiles) against the Zhu–Bridson isolines at the same dx, on the full grid and
     in the narrow band with its neighbour gate; how far the model's isolines lie from the
     truth and from those of the exact target; and whether the band's tiles give the same
-    isolines as the whole splat field (the gate's exactness)."""
+    isolines as the whole splat field (the gate's exactness). Every timed pipeline starts
+    from the simulation's state (reading its arrays is part of each)."""
     import isotrack
 
     from . import _core
@@ -644,11 +645,11 @@ def bench_surface(model_path: Path, sizes, repeats: int) -> list[dict]:
             for k in stage:
                 stage[k].append(t[k])
 
-        N = np.array(sim.neighbors)
-
         def zb_narrowband():
-            near = surface_gate("neighbors", neighbors=N)
-            return narrowband_isolines(pos, near, p.r_zb, origin, dx, shape, radius=p.radius)
+            # From the simulation's state, as the learned pipeline (`Tracker.frame(sim)`) is.
+            near = surface_gate("neighbors", neighbors=sim.neighbors)
+            return narrowband_isolines(np.asarray(sim.positions, dtype=np.float64), near, p.r_zb,
+                                       origin, dx, shape, radius=p.radius)
 
         whole = tr.frame(sim, phi=False, truth=False, fields=True)
         whole_lines = isotrack.isolines(whole.learned_field, origin, dx)
