@@ -98,6 +98,13 @@ def cmd_features(args) -> int:
 
 def cmd_train(args) -> int:
     from . import modelfile
+    from .dataset import FEATURE_NAMES, dataset_info, feature_columns
+
+    # The dataset and the feature names first, without PyTorch (whose import takes seconds):
+    # a bad input fails at once. `train` checks them again, as it does for any caller.
+    info = dataset_info(args.data)
+    if args.features is not None:
+        feature_columns(list(args.features), info.get("feature_names", list(FEATURE_NAMES)))
     from .evaluate import fit_offset, model_predictor
     from .train import train
 

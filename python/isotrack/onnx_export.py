@@ -38,9 +38,6 @@ def export_onnx(
     output ``"phi"`` ``["batch", 1]`` float32 (metres, without ``offset_c``). The model is
     checked with ``onnx.checker`` before it is written (atomically).
     """
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
     tensors, meta = load_model_file(model_path)
     if meta["arch"] == "lstm":
         raise ValueError(
@@ -49,6 +46,9 @@ def export_onnx(
         )
     if opset < 6:
         raise ValueError(f"opset {opset} is too old; need >= 6 for LeakyRelu/Gemm")
+    # After the checks: a bad model file fails without the second it takes to import onnx.
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
     k = len(meta["features"])
     n_layers = len(meta["layers"]) - 1
 
