@@ -79,7 +79,8 @@ impl Default for PbfSettings {
 /// 3.8 % of `√(gH)` at d = 0.02); more substeps per frame (4, 6) cost more neighbor searches
 /// and did not cut the iterations in proportion; XSPH 0.02 → 0.05 took the d = 0.02 pool
 /// from 0.26 % to 0.18 %, 0.1 made it no calmer. The dam-break front hardly moves with any
-/// of them (within 0.5 %).
+/// of them (within 0.5 %). A CFL of 0.8 halves the substeps of a splashing frame and doubles
+/// the iterations of each: no faster (design.md, "The PBF solver").
 pub const SETTINGS: PbfSettings = PbfSettings {
     cfl: 0.4,
     min_substeps: 2,
