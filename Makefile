@@ -32,8 +32,11 @@ test: setup test-rust test-py ## run all tests (Rust and Python)
 test-rust:
 	$(CARGO) test --profile test-release -q
 
+# Test files in parallel (`--dist loadfile`: a file's module fixtures run once), one worker a
+# core of the 2-core reference machine: 447 tests in 333 s against 452-474 s one at a time.
+PYTEST_WORKERS ?= 2
 test-py:
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile
 
 bench: setup ## criterion benchmarks and `isotrack bench` (writes bench.json)
 	$(CARGO) bench -p isotrack-core --bench core
