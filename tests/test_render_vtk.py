@@ -32,6 +32,45 @@ def test_render_writes_pngs_with_the_black_isoline_and_a_gif(run_file, tmp_path)
         assert gif.n_frames == 6
 
 
+def _pixels(fig) -> np.ndarray:
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba()).copy()
+
+
+def test_a_reused_layout_and_swapped_learned_lines_draw_what_a_new_figure_draws(run_file):
+    import json
+
+    import matplotlib.pyplot as plt
+    from isotrack.render import frame_figure, frame_title, ground_truth_isolines, layout_of, set_learned
+    from isotrack.simulate import open_run
+    from isotrack.tracker import read_frame
+
+    with open_run(run_file) as f:
+        obstacles = json.loads(f.attrs.get("obstacles", "[]"))
+        a, b = read_frame(f, 1), read_frame(f, 5)
+    first, _ = frame_figure(a, "dam_break", obstacles, lines_black=ground_truth_isolines(a))
+    layout = layout_of(first)
+    plt.close(first)
+    # A later frame (with its colour bar) placed by the first one's layout, as by tight_layout.
+    black = ground_truth_isolines(b)
+    fresh, _ = frame_figure(b, "dam_break", obstacles, lines_black=black)
+    reused, _ = frame_figure(b, "dam_break", obstacles, lines_black=black, layout=layout)
+    assert (_pixels(fresh) == _pixels(reused)).all()
+    # One model's red lines swapped for another's: the picture of a new figure of those lines.
+    red1 = [line + 0.01 for line in black]
+    red2 = [line[: max(2, len(line) // 2)] - 0.02 for line in black]
+    want, _ = frame_figure(b, "dam_break", obstacles, color_by="plain", lines_black=black,
+                           lines_red=red2, title_extra=" — two")
+    got, ax = frame_figure(b, "dam_break", obstacles, color_by="plain", lines_black=black,
+                           lines_red=red1, title_extra=" — one", layout=layout_of(want))
+    before = _pixels(got)
+    set_learned(ax, red2, frame_title(b, "dam_break", " — two"))
+    after = _pixels(got)
+    assert (after == _pixels(want)).all() and not (after == before).all()
+    for fig in (fresh, reused, want, got):
+        plt.close(fig)
+
+
 def test_render_rejects_out_of_range_frames(run_file, tmp_path):
     r = run_cli("render", run_file, "--frames", "99", "--out", tmp_path, "--quiet")
     assert r.returncode != 0 and "out of range" in r.stderr and "Traceback" not in r.stderr
