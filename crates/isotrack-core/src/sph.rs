@@ -45,7 +45,10 @@
 //! 6. symplectic (semi-implicit) Euler, then a safety projection out of walls and obstacles.
 //!
 //! Every per-particle result is a sum over that particle's neighbors in a fixed order, so
-//! the results are bit-identical for any number of threads.
+//! the results are bit-identical for any number of threads. Where the CPU has AVX2, the
+//! Wendland density scan and force sums run in 256-bit registers with the scalar loops'
+//! operations in the same order (`scan_wendland_avx2`, `wendland_sums_avx`), so they too give
+//! the scalar bits (`tests/simd_bits.rs`).
 //!
 //! With `physics.solver = "pbf"` a step is instead one substep of position-based fluids
 //! (`crate::pbf`, which reuses this module's sort, neighbor lists, drag and safety
@@ -190,8 +193,8 @@ pub struct Simulation {
     pub(crate) p: Vec<f32>,
     nnb: Vec<u32>,
     acc: Vec<[f32; 2]>,
-    /// Per particle `[p/ρ², 1/ρ]` for the force pass.
-    aux: Vec<[f32; 2]>,
+    /// Per particle what its neighbors read in the force pass (written by the densities pass).
+    aux: Vec<PairState>,
     pub(crate) active: Vec<u8>,
     // Scratch for sorting.
     pub(crate) keys: Vec<u32>,
@@ -219,6 +222,9 @@ pub struct Simulation {
     pub last_dt: f64,
     /// Position-based-fluids scratch and per-step statistics (empty under WCSPH).
     pub(crate) pbf: crate::pbf::PbfState,
+    /// Whether the Wendland pair loops run their AVX2 forms (the CPU has AVX2, and not
+    /// switched off by [`Simulation::set_simd`]); the results are the same bits either way.
+    simd: bool,
 }
 
 #[derive(Default, Clone)]
@@ -308,7 +314,7 @@ impl Simulation {
             p: vec![0.0; n],
             nnb: vec![0; n],
             acc: vec![[0.0; 2]; n],
-            aux: vec![[0.0; 2]; n],
+            aux: vec![PairState::default(); n],
             active: vec![0; n],
             keys: Vec::with_capacity(n),
             order: Vec::with_capacity(n),
@@ -328,11 +334,19 @@ impl Simulation {
             steps: 0,
             last_dt: 0.0,
             pbf,
+            simd: avx2_available(),
         };
         // Density, pressure and neighbor counts of the initial state.
         sim.sort_and_neighbors();
         sim.snapshot();
         Ok(sim)
+    }
+
+    /// Runs the Wendland pair loops in their AVX2 forms (`true`, the default where the CPU
+    /// has AVX2) or their scalar forms; both give the same bits (for the tests that check it).
+    #[doc(hidden)]
+    pub fn set_simd(&mut self, on: bool) {
+        self.simd = on && avx2_available();
     }
 
     pub fn len(&self) -> usize {
@@ -556,11 +570,12 @@ impl Simulation {
         let w_coef = F::density_coef(&kern) * self.kernel_norm;
         let m_w = self.params.mass as f32 * w_coef;
         let (h2, inv_h) = (kern.h2, kern.inv_h());
-        let x = &self.x;
+        let (x, v) = (&self.x, &self.v);
         let grid = &self.grid;
         let bnd = &self.boundary;
         let k_eos = self.params.k as f32;
         let rho0 = self.params.rho0 as f32;
+        let simd = F::WENDLAND && self.simd;
         self.fl_chunks
             .par_iter_mut()
             .zip(self.rho.par_chunks_mut(CHUNK))
@@ -584,7 +599,17 @@ impl Simulation {
                     // (Wendland `(1 − q)₊⁴(1 + 4q)`, poly6 `(h² − r²)₊³`); the particle
                     // itself (r = 0) gives the self term.
                     let rg = grid.ranges_within(xi[0] as f64, xi[1] as f64, FLUID_REACH);
-                    let (fl, w_sum) = scan::<F>(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32);
+                    let (fl, w_sum) = if simd {
+                        // SAFETY: `simd` holds only where the CPU has AVX2; `rg` indexes `x`.
+                        #[cfg(target_arch = "x86_64")]
+                        unsafe {
+                            scan_wendland_avx2(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32)
+                        }
+                        #[cfg(not(target_arch = "x86_64"))]
+                        unreachable!()
+                    } else {
+                        scan::<F>(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32)
+                    };
                     nnb[k] = fl;
                     let mut dens = m_w * w_sum;
                     if !bnd.is_empty() {
@@ -597,7 +622,7 @@ impl Simulation {
                     p[k] = pk;
                     // p/ρ² and 1/ρ for the force pass, so its pair loop has no division.
                     let inv = 1.0 / dens;
-                    aux[k] = [pk * inv * inv, inv];
+                    aux[k] = PairState([xi[0], xi[1], v[i][0], v[i][1], pk * inv * inv, inv, 0.0, 0.0]);
                 }
                 lists.fstart.push(lists.fluid.len() as u32);
                 lists.bstart.push(lists.bnd.len() as u32);
@@ -617,57 +642,61 @@ impl Simulation {
     /// densities pass).
     fn pair_forces<F: Form>(&mut self) -> (f64, f64) {
         let kern = self.kernels;
-        let m = self.params.mass as f32;
-        let mu = self.params.mu as f32;
+        let pc = PairConsts {
+            m: self.params.mass as f32,
+            h: kern.h,
+            inv_h: kern.inv_h(),
+            c_grad: F::grad_coef(&kern) * self.kernel_norm,
+            c_visc: self.params.mu as f32 * self.params.mass as f32 * kern.visc_lap_coef(),
+        };
         let g = [self.params.gravity[0] as f32, self.params.gravity[1] as f32];
-        let (x, v, aux) = (&self.x, &self.v, &self.aux);
-        let bnd = &self.boundary;
-        let chunks = &self.fl_chunks;
-        let (h, inv_h) = (kern.h, kern.inv_h());
-        let c_grad = F::grad_coef(&kern) * self.kernel_norm;
-        let c_visc = mu * m * kern.visc_lap_coef();
+        let (aux, bnd, chunks) = (&self.aux, &self.boundary, &self.fl_chunks);
+        let simd = F::WENDLAND && self.simd;
         let chunk_max = |(ci, acc): (usize, &mut [[f32; 2]])| {
             let lists = &chunks[ci];
+            let base = ci * CHUNK;
             let (mut vmax2, mut amax2) = (0.0f64, 0.0f64);
-            for k in 0..acc.len() {
-                let i = ci * CHUNK + k;
-                let (xi, vi, [pi_rho2, inv_rhoi]) = (x[i], v[i], aux[i]);
-                // Pressure part accumulates as an acceleration, viscosity as a force density.
-                let mut ap = [0.0f32; 2];
-                let mut f = [0.0f32; 2];
-                for &j in &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize] {
-                    let j = j as usize;
-                    let (xj, vj, [pj_rho2, inv_rhoj]) = (x[j], v[j], aux[j]);
-                    let dx = [xi[0] - xj[0], xi[1] - xj[1]];
-                    let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
-                    // The list holds only r < h; coincident particles (r = 0) exert nothing
-                    // (∇W = s(r)·dx: Wendland's s is finite, the spiky s is set to 0).
-                    let t = h - r;
-                    let pa = -m * (pi_rho2 + pj_rho2) * F::grad(r, h, inv_h, c_grad);
-                    let vf = c_visc * inv_rhoj * t;
-                    ap[0] += pa * dx[0];
-                    ap[1] += pa * dx[1];
-                    f[0] += vf * (vj[0] - vi[0]);
-                    f[1] += vf * (vj[1] - vi[1]);
+            // Per particle of a group: the fluid pairs' pressure acceleration and viscous force
+            // density, [ap_x, ap_y, f_x, f_y].
+            let mut sums = [[0.0f32; 4]; LANES_F];
+            let mut k = 0;
+            while k < acc.len() {
+                let group = if simd && k + LANES_F <= acc.len() {
+                    // SAFETY: `simd` holds only where the CPU has AVX2; the lists of these
+                    // particles index `aux` (built by the densities pass over the same state).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        wendland_sums_avx(aux, lists, base, k, &pc, &mut sums)
+                    };
+                    LANES_F
+                } else {
+                    let nb = &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize];
+                    sums[0] = fluid_sums::<F>(aux, nb, base + k, &pc);
+                    1
+                };
+                for (kk, &[ap0, ap1, f0, f1]) in (k..k + group).zip(&sums) {
+                    let [_, _, vi0, vi1, pi_rho2, inv_rhoi, ..] = aux[base + kk].0;
+                    let xi = &aux[base + kk].0[..2];
+                    let mut a = [ap0 + f0 * inv_rhoi + g[0], ap1 + f1 * inv_rhoi + g[1]];
+                    // Boundary samples push with `−ψ_b p_i/ρ_i² ∇W` (Akinci 2012): the gradient
+                    // of their `ψ_b W` share of the density, so no energy is made at the walls.
+                    // (Mirroring the particle's pressure, `2 p_i/ρ_i²`, as Müller does, is not
+                    // a gradient: it made the particles at the walls twice as fast as inside a
+                    // resting pool.)
+                    for &b in &lists.bnd[lists.bstart[kk] as usize..lists.bstart[kk + 1] as usize] {
+                        let b = b as usize;
+                        let xb = bnd.x[b];
+                        let dx = [xi[0] - xb[0], xi[1] - xb[1]];
+                        let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
+                        let s = F::boundary(bnd.psi[b], pi_rho2, r, &kern, pc.inv_h, pc.c_grad);
+                        a[0] += s * dx[0];
+                        a[1] += s * dx[1];
+                    }
+                    acc[kk] = a;
+                    vmax2 = vmax2.max((vi0 * vi0 + vi1 * vi1) as f64);
+                    amax2 = amax2.max((a[0] * a[0] + a[1] * a[1]) as f64);
                 }
-                let mut a = [ap[0] + f[0] * inv_rhoi + g[0], ap[1] + f[1] * inv_rhoi + g[1]];
-                // Boundary samples push with `−ψ_b p_i/ρ_i² ∇W` (Akinci 2012): the gradient
-                // of their `ψ_b W` share of the density, so no energy is made at the walls.
-                // (Mirroring the particle's pressure, `2 p_i/ρ_i²`, as Müller does, is not a
-                // gradient: it made the particles at the walls twice as fast as inside a
-                // resting pool.)
-                for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
-                    let b = b as usize;
-                    let xb = bnd.x[b];
-                    let dx = [xi[0] - xb[0], xi[1] - xb[1]];
-                    let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
-                    let s = F::boundary(bnd.psi[b], pi_rho2, r, &kern, inv_h, c_grad);
-                    a[0] += s * dx[0];
-                    a[1] += s * dx[1];
-                }
-                acc[k] = a;
-                vmax2 = vmax2.max((vi[0] * vi[0] + vi[1] * vi[1]) as f64);
-                amax2 = amax2.max((a[0] * a[0] + a[1] * a[1]) as f64);
+                k += group;
             }
             (vmax2, amax2)
         };
@@ -904,9 +933,165 @@ pub(crate) fn pool_run<R: Send>(n: usize, f: impl FnOnce() -> R + Send) -> R {
     }
 }
 
+/// A particle's state as its neighbors read it in the force pass, written by the densities
+/// pass: `[x, y, v_x, v_y, p/ρ², 1/ρ, 0, 0]`, one aligned 32-byte row, so a neighbor is one
+/// load (and eight of them one transpose in the AVX pair loop).
+#[derive(Clone, Copy, Default)]
+#[repr(C, align(32))]
+pub(crate) struct PairState(pub(crate) [f32; 8]);
+
+/// Constants of the fluid pair loop.
+struct PairConsts {
+    m: f32,
+    h: f32,
+    inv_h: f32,
+    c_grad: f32,
+    c_visc: f32,
+}
+
+/// Particles per group of the AVX pair loop (one per lane).
+const LANES_F: usize = 8;
+
+/// `[ap_x, ap_y, f_x, f_y]` of particle `i` over its fluid neighbors `nb`: the pressure
+/// acceleration `−Σ_j m (p_i/ρ_i² + p_j/ρ_j²) ∇W_ij` and the viscous force density
+/// `Σ_j μ m ∇²W_ij (v_j − v_i)/ρ_j` (divided by ρ_i by the caller). The list holds only r < h;
+/// coincident particles (r = 0) exert nothing (∇W = s(r)·dx: Wendland's s is finite, the
+/// spiky s is set to 0).
+#[inline(always)]
+fn fluid_sums<F: Form>(aux: &[PairState], nb: &[u32], i: usize, pc: &PairConsts) -> [f32; 4] {
+    let [xi0, xi1, vi0, vi1, pi_rho2, ..] = aux[i].0;
+    let mut ap = [0.0f32; 2];
+    let mut f = [0.0f32; 2];
+    for &j in nb {
+        let [xj0, xj1, vj0, vj1, pj_rho2, inv_rhoj, ..] = aux[j as usize].0;
+        let dx = [xi0 - xj0, xi1 - xj1];
+        let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
+        let t = pc.h - r;
+        let pa = -pc.m * (pi_rho2 + pj_rho2) * F::grad(r, pc.h, pc.inv_h, pc.c_grad);
+        let vf = pc.c_visc * inv_rhoj * t;
+        ap[0] += pa * dx[0];
+        ap[1] += pa * dx[1];
+        f[0] += vf * (vj0 - vi0);
+        f[1] += vf * (vj1 - vi1);
+    }
+    [ap[0], ap[1], f[0], f[1]]
+}
+
+/// Columns 0–5 of eight `PairState` rows: x, y, v_x, v_y, p/ρ², 1/ρ of eight particles.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn transpose6(r: &[std::arch::x86_64::__m256; 8]) -> [std::arch::x86_64::__m256; 6] {
+    use std::arch::x86_64::*;
+    let t0 = _mm256_unpacklo_ps(r[0], r[1]); // x0 x1 y0 y1 | p0 p1 i0 i1
+    let t1 = _mm256_unpackhi_ps(r[0], r[1]); // u0 u1 w0 w1 | pads
+    let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+    let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+    let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+    let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+    let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+    let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+    let s0 = _mm256_shuffle_ps::<0x44>(t0, t2); // x0..x3 | p0..p3
+    let s1 = _mm256_shuffle_ps::<0xEE>(t0, t2); // y0..y3 | i0..i3
+    let s2 = _mm256_shuffle_ps::<0x44>(t1, t3); // u0..u3
+    let s3 = _mm256_shuffle_ps::<0xEE>(t1, t3); // w0..w3
+    let s4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+    let s5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+    let s6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+    let s7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+    [
+        _mm256_permute2f128_ps::<0x20>(s0, s4),
+        _mm256_permute2f128_ps::<0x20>(s1, s5),
+        _mm256_permute2f128_ps::<0x20>(s2, s6),
+        _mm256_permute2f128_ps::<0x20>(s3, s7),
+        _mm256_permute2f128_ps::<0x31>(s0, s4),
+        _mm256_permute2f128_ps::<0x31>(s1, s5),
+    ]
+}
+
+/// [`fluid_sums`] (Wendland) of the eight particles `base + k .. base + k + 8` at once, one
+/// per lane: lane l walks particle l's list in order, with the same operations in the same
+/// order as the scalar loop (no fused multiply-add), so every sum is bit for bit the
+/// scalar one. Lanes whose list has ended read their own row and keep their sums (blend).
+///
+/// # Safety
+/// The CPU has AVX; `lists` indexes `aux` and has an entry for each of the eight particles.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn wendland_sums_avx(
+    aux: &[PairState],
+    lists: &ChunkLists,
+    base: usize,
+    k: usize,
+    pc: &PairConsts,
+    out: &mut [[f32; 4]; LANES_F],
+) {
+    use std::arch::x86_64::*;
+    let (fs, fluid) = (&lists.fstart, &lists.fluid);
+    let mut start = [0usize; LANES_F];
+    let mut len = [0usize; LANES_F];
+    let mut lenf = [0.0f32; LANES_F];
+    let mut rows = [_mm256_setzero_ps(); LANES_F];
+    for l in 0..LANES_F {
+        start[l] = fs[k + l] as usize;
+        len[l] = fs[k + l + 1] as usize - start[l];
+        lenf[l] = len[l] as f32;
+        rows[l] = _mm256_load_ps(aux[base + k + l].0.as_ptr());
+    }
+    let maxlen = len.iter().copied().max().unwrap_or(0);
+    debug_assert!(start[LANES_F - 1] + len[LANES_F - 1] <= fluid.len());
+    let [xi, yi, ui, wi, pi, _] = transpose6(&rows);
+    let lenv = _mm256_loadu_ps(lenf.as_ptr());
+    let h = _mm256_set1_ps(pc.h);
+    let inv_h = _mm256_set1_ps(pc.inv_h);
+    let c = _mm256_set1_ps(pc.c_grad);
+    let neg_m = _mm256_set1_ps(-pc.m);
+    let cv = _mm256_set1_ps(pc.c_visc);
+    let one = _mm256_set1_ps(1.0);
+    let (mut ax, mut ay, mut fx, mut fy) = (
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+    );
+    for t in 0..maxlen {
+        for l in 0..LANES_F {
+            let j = if t < len[l] {
+                *fluid.get_unchecked(start[l] + t) as usize
+            } else {
+                base + k + l
+            };
+            rows[l] = _mm256_load_ps(aux.get_unchecked(j).0.as_ptr());
+        }
+        let [xj, yj, uj, wj, pj, ij] = transpose6(&rows);
+        let live = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_set1_ps(t as f32), lenv);
+        let dx = _mm256_sub_ps(xi, xj);
+        let dy = _mm256_sub_ps(yi, yj);
+        let r = _mm256_sqrt_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)));
+        let tt = _mm256_sub_ps(h, r);
+        let q = _mm256_sub_ps(one, _mm256_mul_ps(r, inv_h));
+        let grad = _mm256_mul_ps(_mm256_mul_ps(_mm256_mul_ps(c, q), q), q);
+        let pa = _mm256_mul_ps(_mm256_mul_ps(neg_m, _mm256_add_ps(pi, pj)), grad);
+        let vf = _mm256_mul_ps(_mm256_mul_ps(cv, ij), tt);
+        ax = _mm256_blendv_ps(ax, _mm256_add_ps(ax, _mm256_mul_ps(pa, dx)), live);
+        ay = _mm256_blendv_ps(ay, _mm256_add_ps(ay, _mm256_mul_ps(pa, dy)), live);
+        fx = _mm256_blendv_ps(fx, _mm256_add_ps(fx, _mm256_mul_ps(vf, _mm256_sub_ps(uj, ui))), live);
+        fy = _mm256_blendv_ps(fy, _mm256_add_ps(fy, _mm256_mul_ps(vf, _mm256_sub_ps(wj, wi))), live);
+    }
+    let mut lanes = [[0.0f32; LANES_F]; 4];
+    for (dst, v) in lanes.iter_mut().zip([ax, ay, fx, fy]) {
+        _mm256_storeu_ps(dst.as_mut_ptr(), v);
+    }
+    for (l, o) in out.iter_mut().enumerate() {
+        *o = [lanes[0][l], lanes[1][l], lanes[2][l], lanes[3][l]];
+    }
+}
+
 /// The per-pair formulas of one [`Kernel`]. Each pass matches on `Params::kernel` once and
 /// runs its loops monomorphised for that form, so no pair loop branches on the choice.
 trait Form {
+    /// The Wendland form (the one the AVX pair loop implements).
+    const WENDLAND: bool;
     /// Constant of the density shape, before `kernel_norm`.
     fn density_coef(k: &Kernels) -> f32;
     /// Constant of the gradient factor, before `kernel_norm`.
@@ -925,6 +1110,7 @@ trait Form {
 struct WendlandForm;
 
 impl Form for WendlandForm {
+    const WENDLAND: bool = true;
     #[inline(always)]
     fn density_coef(k: &Kernels) -> f32 {
         k.wendland_coef()
@@ -960,6 +1146,7 @@ impl Form for WendlandForm {
 struct MullerForm;
 
 impl Form for MullerForm {
+    const WENDLAND: bool = false;
     #[inline(always)]
     fn density_coef(k: &Kernels) -> f32 {
         k.poly6_coef()
@@ -1035,6 +1222,153 @@ fn scan<F: Form>(
     }
     out.truncate(n);
     ((n - start) as u32, w.iter().sum())
+}
+
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// For each 8-bit mask, the lanes whose bit is set, in order (then zeros): the permutation
+/// that packs a block's accepted candidates to the front.
+#[cfg(target_arch = "x86_64")]
+static COMPACT: [[u32; 8]; 256] = {
+    let mut t = [[0u32; 8]; 256];
+    let mut m = 0;
+    while m < 256 {
+        let (mut n, mut l) = (0, 0);
+        while l < 8 {
+            if m & (1 << l) != 0 {
+                t[m][n] = l as u32;
+                n += 1;
+            }
+            l += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// Wendland's [`Form::shape`] of eight squared distances, with the scalar form's operations.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn wendland_shape8(r2: std::arch::x86_64::__m256, inv_h: f32) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let q = _mm256_mul_ps(_mm256_sqrt_ps(r2), _mm256_set1_ps(inv_h));
+    let t = _mm256_max_ps(_mm256_sub_ps(_mm256_set1_ps(1.0), q), _mm256_setzero_ps());
+    let t2 = _mm256_mul_ps(t, t);
+    _mm256_mul_ps(
+        _mm256_mul_ps(t2, t2),
+        _mm256_add_ps(_mm256_set1_ps(1.0), _mm256_mul_ps(_mm256_set1_ps(4.0), q)),
+    )
+}
+
+/// [`scan`] for the Wendland form, eight candidates a step: the density terms of a block
+/// of eight go into the four partial sums as two blocks of four would, and the accepted
+/// candidates are packed with one permute, so the list and the sum are bit for bit
+/// [`scan`]'s.
+///
+/// # Safety
+/// The CPU has AVX2; the ranges of `rg` index `x`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,popcnt")]
+unsafe fn scan_wendland_avx2(
+    out: &mut Vec<u32>,
+    x: &[[f32; 2]],
+    rg: &NeighborRanges,
+    xi: [f32; 2],
+    h2: f32,
+    inv_h: f32,
+    self_slot: u32,
+) -> (u32, f32) {
+    use std::arch::x86_64::*;
+    let start = out.len();
+    // Room for every candidate and seven more: a block writes eight lanes at `n`, and `n`
+    // never passes the number of candidates before the block.
+    out.reserve(candidates(rg) + 8);
+    let op = out.as_mut_ptr();
+    let xp = x.as_ptr() as *const f32;
+    let mut n = start;
+    let mut w = _mm_setzero_ps();
+    let xi8 = _mm256_setr_ps(xi[0], xi[1], xi[0], xi[1], xi[0], xi[1], xi[0], xi[1]);
+    let h2v = _mm256_set1_ps(h2);
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    for &(a, b) in &rg.ranges[..rg.len] {
+        let (a, b) = (a as usize, b as usize);
+        debug_assert!(b <= x.len());
+        let mut s = a;
+        // Blocks of eight, the last one partial where the array has room to read eight.
+        while s < b && s + 8 <= x.len() {
+            let m = (b - s).min(8);
+            let d0 = _mm256_sub_ps(xi8, _mm256_loadu_ps(xp.add(2 * s)));
+            let d1 = _mm256_sub_ps(xi8, _mm256_loadu_ps(xp.add(2 * s + 8)));
+            // ex² + ey² of candidates 0 1 4 5 | 2 3 6 7, then in order.
+            let r2 = _mm256_hadd_ps(_mm256_mul_ps(d0, d0), _mm256_mul_ps(d1, d1));
+            let r2 = _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(r2)));
+            let sh = wendland_shape8(r2, inv_h);
+            if m == 8 {
+                w = _mm_add_ps(w, _mm256_castps256_ps128(sh));
+                w = _mm_add_ps(w, _mm256_extractf128_ps::<1>(sh));
+            } else {
+                // The tail as `scan` sums it: a block of four if there is one, then one
+                // candidate at a time into the first partial sum.
+                let mut shs = [0.0f32; 8];
+                _mm256_storeu_ps(shs.as_mut_ptr(), sh);
+                let mut l0 = 0;
+                if m >= 4 {
+                    w = _mm_add_ps(w, _mm256_castps256_ps128(sh));
+                    l0 = 4;
+                }
+                for &v in &shs[l0..m] {
+                    w = _mm_add_ss(w, _mm_set_ss(v));
+                }
+            }
+            let mut bits = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(r2, h2v)) as u32 & ((1 << m) - 1);
+            let off = self_slot.wrapping_sub(s as u32);
+            if off < 8 {
+                bits &= !(1 << off);
+            }
+            let perm = _mm256_loadu_si256(COMPACT[bits as usize].as_ptr() as *const __m256i);
+            let idx = _mm256_add_epi32(_mm256_set1_epi32(s as i32), lane);
+            _mm256_storeu_si256(op.add(n) as *mut __m256i, _mm256_permutevar8x32_epi32(idx, perm));
+            n += bits.count_ones() as usize;
+            s += m;
+        }
+        // The end of the array: `scan`'s loop.
+        if s + 4 <= b {
+            let d0 = _mm_sub_ps(_mm256_castps256_ps128(xi8), _mm_loadu_ps(xp.add(2 * s)));
+            let d1 = _mm_sub_ps(_mm256_castps256_ps128(xi8), _mm_loadu_ps(xp.add(2 * s + 4)));
+            let r2 = _mm_hadd_ps(_mm_mul_ps(d0, d0), _mm_mul_ps(d1, d1));
+            let sh = wendland_shape8(_mm256_castps128_ps256(r2), inv_h);
+            w = _mm_add_ps(w, _mm256_castps256_ps128(sh));
+            let mut r2s = [0.0f32; 4];
+            _mm_storeu_ps(r2s.as_mut_ptr(), r2);
+            for (l, &q) in r2s.iter().enumerate() {
+                *op.add(n) = (s + l) as u32;
+                n += ((q < h2) & ((s + l) as u32 != self_slot)) as usize;
+            }
+            s += 4;
+        }
+        for t in s..b {
+            let xj = *x.get_unchecked(t);
+            let (ex, ey) = (xi[0] - xj[0], xi[1] - xj[1]);
+            let r2 = ex * ex + ey * ey;
+            w = _mm_add_ss(w, _mm_set_ss(WendlandForm::shape(r2, h2, inv_h)));
+            *op.add(n) = t as u32;
+            n += ((r2 < h2) & (t as u32 != self_slot)) as usize;
+        }
+    }
+    out.set_len(n);
+    let mut ws = [0.0f32; 4];
+    _mm_storeu_ps(ws.as_mut_ptr(), w);
+    ((n - start) as u32, ws.iter().sum())
 }
 
 /// Number of candidates in the ranges.

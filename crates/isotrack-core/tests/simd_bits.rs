@@ -1,0 +1,111 @@
+//! The AVX2 pair loops of the default (Wendland) solver give the scalar loops' bits, and the
+//! solver gives the checksums it gave before they existed.
+//!
+//! The expected checksums were taken on commit 2673d77 (the parent of the AVX2 loops, which
+//! had only the scalar loops; `git worktree add /tmp/old 2673d77` and this file's `checksum`
+//! in a throwaway test there), in release, on 1 and 2 threads. FNV-1a as in `muller_bits.rs`.
+
+use isotrack_core::{Scene, Simulation};
+
+const DAM_BREAK: &str = include_str!("../../../python/isotrack/scenes/dam_break.toml");
+
+/// A falling block on a pool with two obstacles and a scripted drag (as in `muller_bits.rs`),
+/// at a spacing whose particle count is not a multiple of the AVX group of eight.
+const OBSTACLES: &str = r#"
+name = "obstacles"
+spacing = 0.021
+[domain]
+min = [0.0, 0.0]
+max = [1.0, 1.0]
+[[fluid]]
+rect = { min = [0.2, 0.6], max = [0.8, 0.95] }
+[[fluid]]
+rect = { min = [0.0, 0.0], max = [1.0, 0.35] }
+[[obstacle]]
+polygon = [[0.3, 0.3], [0.7, 0.3], [0.5, 0.5]]
+[[obstacle]]
+circle = { center = [0.85, 0.35], radius = 0.08 }
+[[drag]]
+path = [[0.1, 0.2], [0.6, 0.25]]
+start = 0.1
+end = 0.3
+radius = 0.1
+"#;
+
+fn fnv(h: &mut u64, bits: u64) {
+    for k in 0..8 {
+        *h ^= (bits >> (8 * k)) & 0xff;
+        *h = h.wrapping_mul(0x100000001b3);
+    }
+}
+
+/// FNV-1a of positions, velocities, densities and neighbor counts (id order) and the time
+/// after `steps` steps on `threads` threads, with the AVX2 loops on or off.
+fn checksum(text: &str, steps: u64, threads: usize, simd: bool) -> (usize, u64) {
+    let scene = Scene::parse(text, None).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let mut sim = Simulation::new(&scene, 0).unwrap();
+        sim.set_simd(simd);
+        for _ in 0..steps {
+            sim.step().unwrap();
+        }
+        let mut h = 0xcbf29ce484222325u64;
+        for q in sim.x_by_id.iter().chain(&sim.v_by_id) {
+            fnv(&mut h, q[0].to_bits() as u64);
+            fnv(&mut h, q[1].to_bits() as u64);
+        }
+        for (&r, &n) in sim.rho_by_id.iter().zip(&sim.n_by_id) {
+            fnv(&mut h, r.to_bits() as u64);
+            fnv(&mut h, n as u64);
+        }
+        fnv(&mut h, sim.time.to_bits());
+        (sim.len(), h)
+    })
+}
+
+/// The scene with `[physics] solver = "pbf"` appended (it has no `[physics]` table).
+fn pbf(text: &str) -> String {
+    assert!(!text.contains("[physics]"));
+    format!("{text}\n[physics]\nsolver = \"pbf\"\n")
+}
+
+/// (scene, steps, expected particle count, checksum at 2673d77). PBF (whose steps are substeps
+/// of several constraint iterations, each a density pass) for 300 steps only, to keep it short;
+/// 2673d77 gave 757944248742708866 after 2000.
+fn cases() -> Vec<(&'static str, String, u64, usize, u64)> {
+    vec![
+        ("dam_break", DAM_BREAK.to_string(), 300, 1440, 8658976431740396889),
+        ("dam_break", DAM_BREAK.to_string(), 2000, 1440, 7519209500601861475),
+        ("obstacles", OBSTACLES.to_string(), 300, 1170, 17070308565664678599),
+        ("obstacles", OBSTACLES.to_string(), 2000, 1170, 8607507209929539628),
+        ("pbf dam_break", pbf(DAM_BREAK), 300, 1440, 2346252762097448404),
+    ]
+}
+
+#[test]
+fn the_solver_gives_the_bits_it_gave_before_the_avx2_loops() {
+    #[cfg(target_arch = "x86_64")]
+    if !std::arch::is_x86_feature_detected!("avx2") {
+        eprintln!("this CPU has no AVX2: only the scalar loops are checked");
+    }
+    for (name, text, steps, n, want) in cases() {
+        for threads in [1, 2] {
+            for simd in [true, false] {
+                let got = checksum(&text, steps, threads, simd);
+                assert_eq!(
+                    got,
+                    (n, want),
+                    "{name}, {steps} steps, {threads} threads, simd {simd}: {got:?}, 2673d77 gave {want}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn the_obstacle_scene_leaves_a_partial_group_of_eight() {
+    // So the scalar tail of each chunk runs beside the AVX2 groups in the checksums above.
+    let scene = Scene::parse(OBSTACLES, None).unwrap();
+    assert_ne!(Simulation::new(&scene, 0).unwrap().len() % 8, 0);
+}
