@@ -1299,6 +1299,7 @@ unsafe fn scan_wendland_avx2(
     let mut w = _mm_setzero_ps();
     let xi8 = _mm256_setr_ps(xi[0], xi[1], xi[0], xi[1], xi[0], xi[1], xi[0], xi[1]);
     let h2v = _mm256_set1_ps(h2);
+    let h2_skip = _mm256_set1_ps(h2 * 1.0001);
     let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
     for &(a, b) in &rg.ranges[..rg.len] {
         let (a, b) = (a as usize, b as usize);
@@ -1312,6 +1313,14 @@ unsafe fn scan_wendland_avx2(
             // ex² + ey² of candidates 0 1 4 5 | 2 3 6 7, then in order.
             let r2 = _mm256_hadd_ps(_mm256_mul_ps(d0, d0), _mm256_mul_ps(d1, d1));
             let r2 = _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(r2)));
+            let live = (1u32 << m) - 1;
+            // A block with every candidate past h (with a margin: q = √r² / h > 1 in f32
+            // arithmetic, so every shape is exactly +0) adds nothing to the sums.
+            let near = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(r2, h2_skip)) as u32 & live;
+            if near == 0 {
+                s += m;
+                continue;
+            }
             let sh = wendland_shape8(r2, inv_h);
             if m == 8 {
                 w = _mm_add_ps(w, _mm256_castps256_ps128(sh));
@@ -1330,7 +1339,7 @@ unsafe fn scan_wendland_avx2(
                     w = _mm_add_ss(w, _mm_set_ss(v));
                 }
             }
-            let mut bits = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(r2, h2v)) as u32 & ((1 << m) - 1);
+            let mut bits = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(r2, h2v)) as u32 & live;
             let off = self_slot.wrapping_sub(s as u32);
             if off < 8 {
                 bits &= !(1 << off);
