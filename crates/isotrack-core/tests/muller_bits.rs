@@ -10,37 +10,8 @@
 
 use isotrack_core::{Kernel, Scene, Simulation};
 
-const DAM_BREAK: &str = include_str!("../../../python/isotrack/scenes/dam_break.toml");
-
-/// A falling block on a pool with two obstacles in it (a triangle and a circle) and a
-/// scripted drag: every boundary kind and the drag take part within 2000 steps.
-const OBSTACLES: &str = r#"
-name = "obstacles"
-spacing = 0.02
-[domain]
-min = [0.0, 0.0]
-max = [1.0, 1.0]
-[[fluid]]
-rect = { min = [0.2, 0.6], max = [0.8, 0.95] }
-[[fluid]]
-rect = { min = [0.0, 0.0], max = [1.0, 0.35] }
-[[obstacle]]
-polygon = [[0.3, 0.3], [0.7, 0.3], [0.5, 0.5]]
-[[obstacle]]
-circle = { center = [0.85, 0.35], radius = 0.08 }
-[[drag]]
-path = [[0.1, 0.2], [0.6, 0.25]]
-start = 0.1
-end = 0.3
-radius = 0.1
-"#;
-
-fn fnv(h: &mut u64, bits: u64) {
-    for k in 0..8 {
-        *h ^= (bits >> (8 * k)) & 0xff;
-        *h = h.wrapping_mul(0x100000001b3);
-    }
-}
+mod common;
+use common::{fnv, obstacles, DAM_BREAK};
 
 /// FNV-1a of the state after `steps` single steps on a pool of `threads` threads.
 fn checksum(text: &str, steps: u64, threads: usize) -> u64 {
@@ -94,10 +65,10 @@ fn muller_kernel_reproduces_the_pre_fix_solver_on_dam_break() {
 
 #[test]
 fn muller_kernel_reproduces_the_pre_fix_solver_with_obstacles_and_a_drag() {
-    // 11e6ea9, OBSTACLES (1305 particles): t = 0.037472 s after 200 steps, 0.352380 s after
+    // 11e6ea9, `obstacles(0.02)` (1305 particles): t = 0.037472 s after 200 steps, 0.352380 s after
     // 2000.
     check(
-        OBSTACLES,
+        &obstacles(0.02),
         "obstacles",
         &[(200, 0x4143d586bbcdb5ec), (2000, 0xceda5038bf43b3b2)],
     );

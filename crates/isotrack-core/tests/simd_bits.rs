@@ -7,37 +7,12 @@
 
 use isotrack_core::{Scene, Simulation};
 
-const DAM_BREAK: &str = include_str!("../../../python/isotrack/scenes/dam_break.toml");
+mod common;
+use common::{fnv, obstacles, DAM_BREAK};
 
-/// A falling block on a pool with two obstacles and a scripted drag (as in `muller_bits.rs`),
-/// at a spacing whose particle count is not a multiple of the AVX group of eight.
-const OBSTACLES: &str = r#"
-name = "obstacles"
-spacing = 0.021
-[domain]
-min = [0.0, 0.0]
-max = [1.0, 1.0]
-[[fluid]]
-rect = { min = [0.2, 0.6], max = [0.8, 0.95] }
-[[fluid]]
-rect = { min = [0.0, 0.0], max = [1.0, 0.35] }
-[[obstacle]]
-polygon = [[0.3, 0.3], [0.7, 0.3], [0.5, 0.5]]
-[[obstacle]]
-circle = { center = [0.85, 0.35], radius = 0.08 }
-[[drag]]
-path = [[0.1, 0.2], [0.6, 0.25]]
-start = 0.1
-end = 0.3
-radius = 0.1
-"#;
-
-fn fnv(h: &mut u64, bits: u64) {
-    for k in 0..8 {
-        *h ^= (bits >> (8 * k)) & 0xff;
-        *h = h.wrapping_mul(0x100000001b3);
-    }
-}
+/// The obstacle scene of `muller_bits.rs` at a spacing whose particle count is not a multiple
+/// of the AVX group of eight.
+const SPACING: f64 = 0.021;
 
 /// FNV-1a of positions, velocities, densities and neighbor counts (id order) and the time
 /// after `steps` steps on `threads` threads, with the AVX2 loops on or off.
@@ -77,8 +52,8 @@ fn cases() -> Vec<(&'static str, String, u64, usize, u64)> {
     vec![
         ("dam_break", DAM_BREAK.to_string(), 300, 1440, 8658976431740396889),
         ("dam_break", DAM_BREAK.to_string(), 2000, 1440, 7519209500601861475),
-        ("obstacles", OBSTACLES.to_string(), 300, 1170, 17070308565664678599),
-        ("obstacles", OBSTACLES.to_string(), 2000, 1170, 8607507209929539628),
+        ("obstacles", obstacles(SPACING), 300, 1170, 17070308565664678599),
+        ("obstacles", obstacles(SPACING), 2000, 1170, 8607507209929539628),
         ("pbf dam_break", pbf(DAM_BREAK), 300, 1440, 2346252762097448404),
     ]
 }
@@ -106,6 +81,6 @@ fn the_solver_gives_the_bits_it_gave_before_the_avx2_loops() {
 #[test]
 fn the_obstacle_scene_leaves_a_partial_group_of_eight() {
     // So the scalar tail of each chunk runs beside the AVX2 groups in the checksums above.
-    let scene = Scene::parse(OBSTACLES, None).unwrap();
+    let scene = Scene::parse(&obstacles(SPACING), None).unwrap();
     assert_ne!(Simulation::new(&scene, 0).unwrap().len() % 8, 0);
 }

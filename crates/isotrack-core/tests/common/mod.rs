@@ -1,5 +1,6 @@
 //! Shared by the physics tests: the dam-break surge-front data of Martin & Moyce (1952)
-//! and the column that reproduces their experiment.
+//! and the column that reproduces their experiment; the scenes and the state hash of the
+//! bit-identity tests.
 #![allow(dead_code)]
 
 use isotrack_core::{Scene, Simulation};
@@ -53,4 +54,43 @@ pub fn front_at(series: &[(f64, f64)], t: f64) -> f64 {
         }
     }
     series.last().unwrap().1
+}
+
+/// The built-in dam break.
+pub const DAM_BREAK: &str = include_str!("../../../../python/isotrack/scenes/dam_break.toml");
+
+/// A falling block on a pool with two obstacles in it (a triangle and a circle) and a
+/// scripted drag, at spacing `spacing`: every boundary kind and the drag take part within
+/// 2000 steps.
+pub fn obstacles(spacing: f64) -> String {
+    format!(
+        r#"
+name = "obstacles"
+spacing = {spacing}
+[domain]
+min = [0.0, 0.0]
+max = [1.0, 1.0]
+[[fluid]]
+rect = {{ min = [0.2, 0.6], max = [0.8, 0.95] }}
+[[fluid]]
+rect = {{ min = [0.0, 0.0], max = [1.0, 0.35] }}
+[[obstacle]]
+polygon = [[0.3, 0.3], [0.7, 0.3], [0.5, 0.5]]
+[[obstacle]]
+circle = {{ center = [0.85, 0.35], radius = 0.08 }}
+[[drag]]
+path = [[0.1, 0.2], [0.6, 0.25]]
+start = 0.1
+end = 0.3
+radius = 0.1
+"#
+    )
+}
+
+/// One FNV-1a round over the eight bytes of `bits`.
+pub fn fnv(h: &mut u64, bits: u64) {
+    for k in 0..8 {
+        *h ^= (bits >> (8 * k)) & 0xff;
+        *h = h.wrapping_mul(0x100000001b3);
+    }
 }
