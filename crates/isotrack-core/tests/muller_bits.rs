@@ -8,28 +8,14 @@
 //! pass is deterministic). They are FNV-1a over the f32 bit patterns of all positions and
 //! velocities in id order, then the f64 bits of the simulated time.
 
-use isotrack_core::{Kernel, Scene, Simulation};
+use isotrack_core::{Kernel, Scene};
 
 mod common;
-use common::{fnv, obstacles, DAM_BREAK};
+use common::{obstacles, state_hash, stepped, DAM_BREAK};
 
 /// FNV-1a of the state after `steps` single steps on a pool of `threads` threads.
 fn checksum(text: &str, steps: u64, threads: usize) -> u64 {
-    let scene = Scene::parse(text, None).unwrap();
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-    pool.install(|| {
-        let mut sim = Simulation::new(&scene, 0).unwrap();
-        for _ in 0..steps {
-            sim.step().unwrap();
-        }
-        let mut h = 0xcbf29ce484222325u64;
-        for q in sim.x_by_id.iter().chain(&sim.v_by_id) {
-            fnv(&mut h, q[0].to_bits() as u64);
-            fnv(&mut h, q[1].to_bits() as u64);
-        }
-        fnv(&mut h, sim.time.to_bits());
-        h
-    })
+    state_hash(&stepped(text, steps, threads, true), false)
 }
 
 /// The scene with `kernel = name` in a `[physics]` table appended (neither scene has one).

@@ -8,35 +8,17 @@
 use isotrack_core::{Scene, Simulation};
 
 mod common;
-use common::{fnv, obstacles, DAM_BREAK};
+use common::{obstacles, state_hash, stepped, DAM_BREAK};
 
 /// The obstacle scene of `muller_bits.rs` at a spacing whose particle count is not a multiple
 /// of the AVX group of eight.
 const SPACING: f64 = 0.021;
 
-/// FNV-1a of positions, velocities, densities and neighbor counts (id order) and the time
-/// after `steps` steps on `threads` threads, with the AVX2 loops on or off.
+/// The particle count and the FNV-1a of positions, velocities, densities and neighbor counts
+/// (id order) and the time after `steps` steps on `threads` threads, AVX2 loops on or off.
 fn checksum(text: &str, steps: u64, threads: usize, simd: bool) -> (usize, u64) {
-    let scene = Scene::parse(text, None).unwrap();
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-    pool.install(|| {
-        let mut sim = Simulation::new(&scene, 0).unwrap();
-        sim.set_simd(simd);
-        for _ in 0..steps {
-            sim.step().unwrap();
-        }
-        let mut h = 0xcbf29ce484222325u64;
-        for q in sim.x_by_id.iter().chain(&sim.v_by_id) {
-            fnv(&mut h, q[0].to_bits() as u64);
-            fnv(&mut h, q[1].to_bits() as u64);
-        }
-        for (&r, &n) in sim.rho_by_id.iter().zip(&sim.n_by_id) {
-            fnv(&mut h, r.to_bits() as u64);
-            fnv(&mut h, n as u64);
-        }
-        fnv(&mut h, sim.time.to_bits());
-        (sim.len(), h)
-    })
+    let sim = stepped(text, steps, threads, simd);
+    (sim.len(), state_hash(&sim, true))
 }
 
 /// The scene with `[physics] solver = "pbf"` appended (it has no `[physics]` table).

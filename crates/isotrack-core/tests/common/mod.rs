@@ -88,9 +88,42 @@ radius = 0.1
 }
 
 /// One FNV-1a round over the eight bytes of `bits`.
-pub fn fnv(h: &mut u64, bits: u64) {
+fn fnv(h: &mut u64, bits: u64) {
     for k in 0..8 {
         *h ^= (bits >> (8 * k)) & 0xff;
         *h = h.wrapping_mul(0x100000001b3);
     }
+}
+
+/// The scene `text` (seed 0) after `steps` single steps on a pool of `threads` threads, with
+/// the AVX2 pair loops on or off.
+pub fn stepped(text: &str, steps: u64, threads: usize, simd: bool) -> Simulation {
+    let scene = Scene::parse(text, None).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let mut sim = Simulation::new(&scene, 0).unwrap();
+        sim.set_simd(simd);
+        for _ in 0..steps {
+            sim.step().unwrap();
+        }
+        sim
+    })
+}
+
+/// FNV-1a over the f32 bits of the positions and velocities in id order, then (with
+/// `fields`) each particle's density and neighbor count, then the f64 bits of the time.
+pub fn state_hash(sim: &Simulation, fields: bool) -> u64 {
+    let mut h = 0xcbf29ce484222325u64;
+    for q in sim.x_by_id.iter().chain(&sim.v_by_id) {
+        fnv(&mut h, q[0].to_bits() as u64);
+        fnv(&mut h, q[1].to_bits() as u64);
+    }
+    if fields {
+        for (&r, &n) in sim.rho_by_id.iter().zip(&sim.n_by_id) {
+            fnv(&mut h, r.to_bits() as u64);
+            fnv(&mut h, n as u64);
+        }
+    }
+    fnv(&mut h, sim.time.to_bits());
+    h
 }
