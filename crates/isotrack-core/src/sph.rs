@@ -600,7 +600,7 @@ impl Simulation {
                     // itself (r = 0) gives the self term.
                     let rg = grid.ranges_within(xi[0] as f64, xi[1] as f64, FLUID_REACH);
                     let (fl, w_sum) = if simd {
-                        // SAFETY: `simd` holds only where the CPU has AVX2; `rg` indexes `x`.
+                        // SAFETY: `simd` holds only where the CPU has AVX2 and POPCNT; `rg` indexes `x`.
                         #[cfg(target_arch = "x86_64")]
                         unsafe {
                             scan_wendland_avx2(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32)
@@ -1224,10 +1224,11 @@ fn scan<F: Form>(
     ((n - start) as u32, w.iter().sum())
 }
 
+/// AVX2 and POPCNT (the packed scan counts its accepted lanes with it), detected at run time.
 fn avx2_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2")
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("popcnt")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
