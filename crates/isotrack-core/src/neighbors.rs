@@ -56,13 +56,23 @@ impl CellGrid {
     /// Cell coordinates of a point, clamped into the grid.
     #[inline(always)]
     pub fn cell_xy(&self, x: f64, y: f64) -> (usize, usize) {
-        // Truncation of a value clamped at 0 is its floor; `max` maps NaN to 0 too. (No
-        // `f64::floor`: without SSE4.1 in the baseline target it is a libm call per point.)
-        let cx = ((x - self.origin[0]) * self.inv_cell).max(0.0) as usize;
-        let cy = ((y - self.origin[1]) * self.inv_cell).max(0.0) as usize;
-        let cx = cx.min(self.nx - 1);
-        let cy = cy.min(self.ny - 1);
-        (cx, cy)
+        // Clamped into [0, n − 1] first (`max` maps NaN to 0 too), the truncation is the
+        // floor (no `f64::floor`: without SSE4.1 in the baseline target it is a libm call per
+        // point) and needs none of the saturation checks of an `as` cast, which were a few
+        // per cent of a simulation step (three cells per particle and step).
+        let fx = ((x - self.origin[0]) * self.inv_cell)
+            .max(0.0)
+            .min((self.nx - 1) as f64);
+        let fy = ((y - self.origin[1]) * self.inv_cell)
+            .max(0.0)
+            .min((self.ny - 1) as f64);
+        // SAFETY: both are finite and in [0, n − 1], n ≤ `MAX_CELLS` (below 2³²).
+        unsafe {
+            (
+                fx.to_int_unchecked::<u32>() as usize,
+                fy.to_int_unchecked::<u32>() as usize,
+            )
+        }
     }
 
     /// The gridded box `[lo, hi]` (metres): every binned point lies inside it, except points
