@@ -615,7 +615,18 @@ impl Simulation {
                     if !bnd.is_empty() {
                         let rb = bnd.grid.neighbor_ranges(xi[0] as f64, xi[1] as f64);
                         // ψ_b is already a mass (ρ0·d²), so no m here.
-                        dens += w_coef * scan_weighted::<F>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h);
+                        let wb = if simd {
+                            // SAFETY: as the fluid scan's; `rb` indexes `bnd.x` and `bnd.psi`.
+                            #[cfg(target_arch = "x86_64")]
+                            unsafe {
+                                scan_weighted_wendland_avx2(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h)
+                            }
+                            #[cfg(not(target_arch = "x86_64"))]
+                            unreachable!()
+                        } else {
+                            scan_weighted::<F>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h)
+                        };
+                        dens += w_coef * wb;
                     }
                     rho[k] = dens;
                     let pk = (k_eos * (dens - rho0)).max(0.0);
@@ -1389,6 +1400,74 @@ fn candidates(rg: &NeighborRanges) -> usize {
 
 /// Lanes of the candidate scan.
 const LANES: usize = 4;
+
+/// [`scan_weighted`] for the Wendland form, eight boundary samples a step: their weighted
+/// shapes are computed at once and added one by one in order (the scalar loop's single sum),
+/// the accepted ones packed with one permute; a block all past h (every shape exactly +0)
+/// adds nothing and is skipped. Bit for bit [`scan_weighted`].
+///
+/// # Safety
+/// The CPU has AVX2 and POPCNT; the ranges of `rg` index `x` and `psi` (of equal length).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,popcnt")]
+unsafe fn scan_weighted_wendland_avx2(
+    out: &mut Vec<u32>,
+    x: &[[f32; 2]],
+    psi: &[f32],
+    rg: &NeighborRanges,
+    xi: [f32; 2],
+    h2: f32,
+    inv_h: f32,
+) -> f32 {
+    use std::arch::x86_64::*;
+    debug_assert_eq!(x.len(), psi.len());
+    let mut n = out.len();
+    out.reserve(candidates(rg) + 8);
+    let op = out.as_mut_ptr();
+    let xp = x.as_ptr() as *const f32;
+    let mut w = 0.0f32;
+    let xi8 = _mm256_setr_ps(xi[0], xi[1], xi[0], xi[1], xi[0], xi[1], xi[0], xi[1]);
+    let (h2v, h2_skip) = (_mm256_set1_ps(h2), _mm256_set1_ps(h2 * 1.0001));
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    for &(a, b) in &rg.ranges[..rg.len] {
+        let (a, b) = (a as usize, b as usize);
+        let mut s = a;
+        while s < b && s + 8 <= x.len() {
+            let m = (b - s).min(8);
+            let live = (1u32 << m) - 1;
+            let d0 = _mm256_sub_ps(xi8, _mm256_loadu_ps(xp.add(2 * s)));
+            let d1 = _mm256_sub_ps(xi8, _mm256_loadu_ps(xp.add(2 * s + 8)));
+            let r2 = _mm256_hadd_ps(_mm256_mul_ps(d0, d0), _mm256_mul_ps(d1, d1));
+            let r2 = _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(r2)));
+            if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(r2, h2_skip)) as u32 & live == 0 {
+                s += m;
+                continue;
+            }
+            let terms = _mm256_mul_ps(_mm256_loadu_ps(psi.as_ptr().add(s)), wendland_shape8(r2, inv_h));
+            let mut ts = [0.0f32; 8];
+            _mm256_storeu_ps(ts.as_mut_ptr(), terms);
+            for &t in &ts[..m] {
+                w += t;
+            }
+            let bits = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(r2, h2v)) as u32 & live;
+            let perm = _mm256_loadu_si256(COMPACT[bits as usize].as_ptr() as *const __m256i);
+            let idx = _mm256_add_epi32(_mm256_set1_epi32(s as i32), lane);
+            _mm256_storeu_si256(op.add(n) as *mut __m256i, _mm256_permutevar8x32_epi32(idx, perm));
+            n += bits.count_ones() as usize;
+            s += m;
+        }
+        // The end of the array: `scan_weighted`'s loop.
+        for t in s..b {
+            let xj = *x.get_unchecked(t);
+            let r2 = (xi[0] - xj[0]) * (xi[0] - xj[0]) + (xi[1] - xj[1]) * (xi[1] - xj[1]);
+            w += *psi.get_unchecked(t) * WendlandForm::shape(r2, h2, inv_h);
+            *op.add(n) = t as u32;
+            n += (r2 < h2) as usize;
+        }
+    }
+    out.set_len(n);
+    w
+}
 
 /// As [`scan`] for boundary samples, weighting each by its `psi` (no self to skip).
 #[inline(always)]
