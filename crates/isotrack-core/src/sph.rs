@@ -679,6 +679,8 @@ impl Simulation {
                     unsafe {
                         wendland_sums_avx(aux, lists, base, k, &pc, &mut sums)
                     };
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("`simd` is never set off x86-64");
                     LANES_F
                 } else {
                     let nb = &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize];
