@@ -29,6 +29,7 @@ use crate::levelset::check_positions;
 use crate::neighbors::PointIndex;
 use rayon::prelude::*;
 use std::f64::consts::PI;
+use wide::{f32x4, CmpLt};
 
 /// The invariant feature names, in their canonical order.
 pub const INVARIANT_FEATURES: [&str; 12] = [
@@ -97,8 +98,9 @@ impl Wendland {
         self.a * (t * t) * (t * t) * (1.0 + 4.0 * q)
     }
 
-    /// `W'(r) / r` (finite at `r = 0`, where the offsets it multiplies vanish).
-    #[inline(always)]
+    /// `W'(r) / r` (finite at `r = 0`, where the offsets it multiplies vanish): the plain
+    /// sums of the tests.
+    #[cfg(test)]
     fn dw_over_r(&self, r: f64) -> f64 {
         let q = r * self.inv_h;
         if q >= 1.0 {
@@ -186,8 +188,34 @@ pub fn lattice_count(d: f64, h: f64) -> i32 {
     c
 }
 
+/// Candidates per step of a particle's sums.
+const LANES: usize = 4;
+
+/// `LANES` candidates of one particle's scan: offsets `x_j − x_i` (f32, metres) and `d²`;
+/// lanes past the scan's end or holding the particle itself are set beyond every support.
+#[derive(Clone, Copy)]
+struct Lanes {
+    ox: f32x4,
+    oy: f32x4,
+    d2: f32x4,
+}
+
+/// The largest lane.
+fn hmax(v: f32x4) -> f32 {
+    v.to_array().into_iter().fold(f32::NEG_INFINITY, f32::max)
+}
+
 /// As [`invariant_features`] with an index built for radius `≥ WIDE · h`, for every particle
 /// or only those in `which`.
+///
+/// The sums run `LANES` candidates at a time (`f32x4`, one lane per candidate of the index's
+/// cell-ordered scan, the lanes' partial sums added in one fixed order), masked instead of
+/// branching on which candidates are neighbours: the same values for any thread count and on
+/// every CPU (IEEE arithmetic, no fused multiply-add). Offsets are taken in f64 and rounded
+/// once to f32, so their precision does not depend on the domain's size; the features are
+/// f32 anyway. Against a plain f64 sum over the neighbours they differ by rounding only
+/// (`tests::lane_sums_equal_a_plain_f64_sum`). Four lanes, not eight: the sixteen sums fit
+/// the SSE registers (eight lanes, two registers each, spilled; measured slower).
 pub(crate) fn features_with(
     index: &PointIndex,
     positions: &[[f64; 2]],
@@ -201,53 +229,76 @@ pub(crate) fn features_with(
     let norm = 1.0 / lattice_wsum(d, h);
     let wide = WIDE * h;
     let (kernel, kernel_wide) = (Wendland::new(h), Wendland::new(wide));
+    let scan = index.cells_for(wide);
+    // f32 constants of the two kernels (`W = a t⁴ (1 + 4q)`, `W'/r = g t³`, `t = 1 − q`).
+    let (inv_h, a, g) = (kernel.inv_h as f32, kernel.a as f32, kernel.g as f32);
+    let (inv_wide, g_wide) = (kernel_wide.inv_h as f32, kernel_wide.g as f32);
+    let (h32, wide2) = (h as f32, (wide * wide) as f32);
+    // Beyond every support: the offset of a lane that holds no neighbour.
+    let away = (4.0 * wide) as f32;
     let rows = which.map_or(positions.len(), <[u32]>::len);
     let mut out = vec![0f32; rows * width];
-    // Per thread: the offsets of the wide neighbours, for the projections onto the normal
-    // (known only once the colour gradient is summed).
+    let (zero, one) = (f32x4::ZERO, f32x4::ONE);
+    // Per thread: the scan's lanes, kept for the projections onto the normal (known only once
+    // the colour gradient is summed).
     out.par_chunks_mut(width)
         .enumerate()
-        .for_each_init(Vec::new, |offsets: &mut Vec<[f64; 2]>, (r, row)| {
+        .for_each_init(Vec::new, |lanes: &mut Vec<Lanes>, (r, row)| {
             let i = which.map_or(r, |w| w[r] as usize);
-            offsets.clear();
+            lanes.clear();
             let q = positions[i];
-            let (mut cnt, mut cnt_wide) = (0u32, 0u32);
-            let mut wsum = kernel.w(0.0);
-            let (mut w_nb, mut cx, mut cy) = (0.0, 0.0, 0.0);
-            let (mut cxx, mut cxy, mut cyy) = (0.0, 0.0, 0.0);
-            let (mut gx, mut gy) = (0.0, 0.0);
-            // The colour gradient of the wide kernel (support 1.6 h), for the normal of `top`.
-            let (mut nx, mut ny) = (0.0, 0.0);
-            index.for_each_within(q, wide, |j, d2| {
-                if j == i {
-                    return;
+            for (s0, s1) in index.grid.ranges_within(q[0], q[1], scan).iter_ranges() {
+                let (s0, s1) = (s0 as usize, s1 as usize);
+                for c in (s0..s1).step_by(LANES) {
+                    let (mut ox, mut oy) = ([away; LANES], [away; LANES]);
+                    for l in 0..(s1 - c).min(LANES) {
+                        if index.order[c + l] as usize != i {
+                            let p = index.sorted[c + l];
+                            ox[l] = (p[0] - q[0]) as f32;
+                            oy[l] = (p[1] - q[1]) as f32;
+                        }
+                    }
+                    let (ox, oy) = (f32x4::from(ox), f32x4::from(oy));
+                    lanes.push(Lanes {
+                        ox,
+                        oy,
+                        d2: ox * ox + oy * oy,
+                    });
                 }
-                cnt_wide += 1;
-                let (rx, ry) = (positions[j][0] - q[0], positions[j][1] - q[1]);
-                offsets.push([rx, ry]);
-                let r = d2.sqrt();
-                let g = kernel_wide.dw_over_r(r);
-                nx += g * rx;
-                ny += g * ry;
-                if r >= h {
-                    return;
-                }
-                cnt += 1;
-                let w = kernel.w(r);
-                wsum += w;
+            }
+            let [mut cnt_wide, mut nx, mut ny, mut far2] = [zero; 4];
+            let [mut cnt, mut w_nb, mut cx, mut cy, mut cxx, mut cxy, mut cyy, mut gx, mut gy] = [zero; 9];
+            for l in lanes.iter() {
+                let in_wide = l.d2.cmp_lt(f32x4::splat(wide2));
+                let r = l.d2.sqrt();
+                let t = one - r * f32x4::splat(inv_wide);
+                let gw = in_wide.blend(f32x4::splat(g_wide) * t * t * t, zero);
+                cnt_wide += in_wide.blend(one, zero);
+                nx += gw * l.ox;
+                ny += gw * l.oy;
+                far2 = far2.max(in_wide.blend(l.d2, zero));
+                let in_h = r.cmp_lt(f32x4::splat(h32));
+                let q = r * f32x4::splat(inv_h);
+                let t = one - q;
+                let t2 = t * t;
+                let w = in_h.blend(f32x4::splat(a) * (t2 * t2) * (one + f32x4::splat(4.0) * q), zero);
+                let gk = in_h.blend(f32x4::splat(g) * t2 * t, zero);
+                cnt += in_h.blend(one, zero);
                 w_nb += w;
-                cx += w * rx;
-                cy += w * ry;
-                cxx += w * rx * rx;
-                cxy += w * rx * ry;
-                cyy += w * ry * ry;
-                let g = kernel.dw_over_r(r);
-                gx += g * rx;
-                gy += g * ry;
-            });
+                cx += w * l.ox;
+                cy += w * l.oy;
+                cxx += w * l.ox * l.ox;
+                cxy += w * l.ox * l.oy;
+                cyy += w * l.oy * l.oy;
+                gx += gk * l.ox;
+                gy += gk * l.oy;
+            }
+            let sum = |v: f32x4| v.reduce_add() as f64;
+            let (w_nb, cx, cy) = (sum(w_nb), sum(cx), sum(cy));
+            let wsum = kernel.w(0.0) + w_nb;
             let (offset, lam1, lam2) = if w_nb > 0.0 {
                 let (mx, my) = (cx / w_nb, cy / w_nb);
-                let (a, b, c) = (cxx / w_nb, cxy / w_nb, cyy / w_nb);
+                let (a, b, c) = (sum(cxx) / w_nb, sum(cxy) / w_nb, sum(cyy) / w_nb);
                 let tr = 0.5 * (a + c);
                 let disc = (0.25 * (a - c) * (a - c) + b * b).sqrt();
                 (
@@ -259,32 +310,33 @@ pub(crate) fn features_with(
                 (0.0, 0.0, 0.0)
             };
             let aniso = if lam1 > 0.0 { lam2 / lam1 } else { 0.0 };
+            let (gx, gy) = (sum(gx), sum(gy));
             let grad = (gx * gx + gy * gy).sqrt() * d * d * d;
             // Σ W'(r)(x_j − x_i)/r is −∇c: it points out of the fluid. Where it is weak its
             // direction is noise (rounding, in a symmetric neighbourhood), so the reaches blend
             // into the direction-free farthest neighbour's distance below |∇c| d³ = REACH_GRAD
             // (measured on a dam-break frame at d = 0.02: median 0.29 at the surface, 0.07 at
             // 1.5–2.5 d deep, 0.011 at 2.5–3.4 d, 0.003 deeper).
+            let (nx, ny) = (sum(nx), sum(ny));
             let gn = (nx * nx + ny * ny).sqrt();
-            let far = offsets
-                .iter()
-                .map(|o| o[0] * o[0] + o[1] * o[1])
-                .fold(0.0, f64::max)
-                .sqrt();
+            let far = (hmax(far2) as f64).sqrt();
             let (mut top, mut bottom) = (0.0f64, 0.0f64);
             if gn > 0.0 {
-                let nrm = [nx / gn, ny / gn];
-                for o in offsets.iter() {
-                    let t = o[0] * nrm[0] + o[1] * nrm[1];
-                    top = top.max(t);
-                    bottom = bottom.max(-t);
+                let (ux, uy) = (f32x4::splat((nx / gn) as f32), f32x4::splat((ny / gn) as f32));
+                let (mut up, mut down) = (zero, zero);
+                for l in lanes.iter() {
+                    let in_wide = l.d2.cmp_lt(f32x4::splat(wide2));
+                    let t = l.ox * ux + l.oy * uy;
+                    up = up.max(in_wide.blend(t, zero));
+                    down = down.max(in_wide.blend(-t, zero));
                 }
+                (top, bottom) = (hmax(up) as f64, hmax(down) as f64);
             }
             let alpha = (gn * d * d * d / REACH_GRAD).min(1.0);
             let (top, bottom) = (far + alpha * (top - far), far + alpha * (bottom - far));
             let vals = [
-                cnt as f64,
-                cnt_wide as f64,
+                sum(cnt),
+                sum(cnt_wide),
                 wsum * norm,
                 offset,
                 lam1,
@@ -306,6 +358,7 @@ pub(crate) fn features_with(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
 
     fn lattice(nx: usize, ny: usize, d: f64, o: [f64; 2]) -> Vec<[f64; 2]> {
         (0..ny)
@@ -353,7 +406,7 @@ mod tests {
         // Deeper, the reach outward grows (and blends into the bulk's as the gradient fades).
         let tops: Vec<f32> = (22..30).rev().map(|j| row(15, j)[10]).collect();
         assert!(
-            tops.windows(2).all(|w| w[0] <= w[1]) && tops[3] > tops[2] + 1.0,
+            tops.windows(2).all(|w| w[0] <= w[1] + 1e-5) && tops[3] > tops[2] + 1.0,
             "{tops:?}"
         );
         // In the bulk the normal is undefined: both reaches are the farthest neighbour's
@@ -362,6 +415,99 @@ mod tests {
             (bulk[10] - 20f32.sqrt()).abs() < 1e-4 && bulk[10] == bulk[11],
             "{bulk:?}"
         );
+    }
+
+    /// The features by their definitions (module docs): f64 sums over every other particle.
+    fn plain_features(pts: &[[f64; 2]], fp: FeatureParams) -> Vec<[f64; 12]> {
+        let FeatureParams { d, h, .. } = fp;
+        let wide = WIDE * h;
+        let (kernel, kernel_wide) = (Wendland::new(h), Wendland::new(wide));
+        let norm = 1.0 / lattice_wsum(d, h);
+        (0..pts.len())
+            .map(|i| {
+                let q = pts[i];
+                let nb: Vec<[f64; 2]> = (0..pts.len())
+                    .filter(|&j| j != i)
+                    .map(|j| [pts[j][0] - q[0], pts[j][1] - q[1]])
+                    .filter(|o| o[0] * o[0] + o[1] * o[1] < wide * wide)
+                    .collect();
+                let r = |o: &[f64; 2]| (o[0] * o[0] + o[1] * o[1]).sqrt();
+                let close: Vec<&[f64; 2]> = nb.iter().filter(|o| r(o) < h).collect();
+                let sum = |f: &dyn Fn(&[f64; 2]) -> f64| close.iter().map(|o| f(o)).sum::<f64>();
+                let w_nb = sum(&|o| kernel.w(r(o)));
+                let (mx, my) = (
+                    sum(&|o| kernel.w(r(o)) * o[0]) / w_nb,
+                    sum(&|o| kernel.w(r(o)) * o[1]) / w_nb,
+                );
+                let a = sum(&|o| kernel.w(r(o)) * o[0] * o[0]) / w_nb;
+                let b = sum(&|o| kernel.w(r(o)) * o[0] * o[1]) / w_nb;
+                let c = sum(&|o| kernel.w(r(o)) * o[1] * o[1]) / w_nb;
+                let (tr, disc) = (0.5 * (a + c), (0.25 * (a - c) * (a - c) + b * b).sqrt());
+                let (lam1, lam2) = ((tr + disc) / (d * d), (tr - disc).max(0.0) / (d * d));
+                let (gx, gy) = (
+                    sum(&|o| kernel.dw_over_r(r(o)) * o[0]),
+                    sum(&|o| kernel.dw_over_r(r(o)) * o[1]),
+                );
+                let nx: f64 = nb.iter().map(|o| kernel_wide.dw_over_r(r(o)) * o[0]).sum();
+                let ny: f64 = nb.iter().map(|o| kernel_wide.dw_over_r(r(o)) * o[1]).sum();
+                let gn = (nx * nx + ny * ny).sqrt();
+                let far = nb.iter().map(r).fold(0.0, f64::max);
+                let proj: Vec<f64> = nb.iter().map(|o| (o[0] * nx + o[1] * ny) / gn).collect();
+                let top = proj.iter().fold(0.0f64, |m, &t| m.max(t));
+                let bottom = proj.iter().fold(0.0f64, |m, &t| m.max(-t));
+                let alpha = (gn * d * d * d / REACH_GRAD).min(1.0);
+                [
+                    close.len() as f64,
+                    nb.len() as f64,
+                    (kernel.w(0.0) + w_nb) * norm,
+                    (mx * mx + my * my).sqrt() / d,
+                    lam1,
+                    lam2,
+                    lam2 / lam1,
+                    (gx * gx + gy * gy).sqrt() * d * d * d,
+                    1.0,
+                    0.0,
+                    (far + alpha * (top - far)) / d,
+                    (far + alpha * (bottom - far)) / d,
+                ]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn lane_sums_equal_a_plain_f64_sum() {
+        // A disordered pool with a free surface, far from the origin (the offsets' rounding
+        // must not grow with it), and a droplet.
+        let d = 0.01;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut pts: Vec<[f64; 2]> = lattice(24, 12, d, [40.0, -7.0])
+            .into_iter()
+            .map(|p| {
+                [
+                    p[0] + rng.random_range(-0.2..0.2) * d,
+                    p[1] + rng.random_range(-0.2..0.2) * d,
+                ]
+            })
+            .collect();
+        pts.extend([[40.1, -6.8], [40.1 + 0.9 * d, -6.8]]);
+        let fp = FeatureParams {
+            d,
+            h: 2.8 * d,
+            rho0: 1000.0,
+            k: 2000.0,
+        };
+        let n = pts.len();
+        let got = invariant_features(&pts, &vec![1000.0; n], &vec![0.0; n], fp).unwrap();
+        let w = INVARIANT_FEATURES.len();
+        for (i, want) in plain_features(&pts, fp).iter().enumerate() {
+            for (k, (&g, &e)) in got[i * w..(i + 1) * w].iter().zip(want).enumerate() {
+                assert!(
+                    (g as f64 - e).abs() <= 1e-4 * e.abs().max(1.0),
+                    "particle {i} {}: {g} against {e}",
+                    INVARIANT_FEATURES[k]
+                );
+            }
+        }
     }
 
     #[test]

@@ -160,6 +160,12 @@ impl NeighborRanges {
     pub fn iter(&self) -> impl Iterator<Item = u32> + '_ {
         self.ranges[..self.len].iter().flat_map(|&(a, b)| a..b)
     }
+
+    /// The ranges `(a, b)` themselves.
+    #[inline(always)]
+    pub fn iter_ranges(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.ranges[..self.len].iter().copied()
+    }
 }
 
 /// A static point set sorted into a cell grid, for fixed-radius queries (f64, metres).

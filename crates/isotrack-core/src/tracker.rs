@@ -58,13 +58,27 @@ fn partial_particles(neighbors: &[i32], d: f64, h: f64) -> Vec<u32> {
 /// neighbourhoods (cells of at least `reach / 2`).
 fn asked_near(index: &PointIndex, pos: &[[f64; 2]], partial: &[u32], reach: f64) -> Vec<bool> {
     let scan = index.cells_for(reach);
+    // The searches in parallel, the marks (a set: any order gives the same) after them.
+    let found: Vec<Vec<u32>> = partial
+        .par_chunks(ASK_CHUNK)
+        .map(|cs| {
+            let mut found = Vec::with_capacity(8 * cs.len());
+            for &c in cs {
+                found.push(c);
+                index.for_each_in_cells(pos[c as usize], reach, scan, |j, _| found.push(j as u32));
+            }
+            found
+        })
+        .collect();
     let mut asked = vec![false; pos.len()];
-    for &c in partial {
-        asked[c as usize] = true;
-        index.for_each_in_cells(pos[c as usize], reach, scan, |j, _| asked[j] = true);
+    for j in found.iter().flatten() {
+        asked[*j as usize] = true;
     }
     asked
 }
+
+/// Partial neighbourhoods per parallel chunk of [`asked_near`]'s searches.
+const ASK_CHUNK: usize = 512;
 
 /// The particles a surface model is asked about ([`asked_particles`], in particle order) and
 /// their [`INVARIANT_FEATURES`] rows, from one neighbour index: the features' (cells of
