@@ -31,7 +31,7 @@ use crate::levelset::{self, check_positions, GridSpec, Radius};
 use crate::narrowband::{link_pieces, tile_counts, tile_piece, Piece, TileNodes, TILE};
 use crate::neighbors::bounds;
 use rayon::prelude::*;
-use wide::{f64x4, CmpLt};
+use wide::{f32x8, CmpLe, CmpLt};
 
 /// Clip of the target, in units of d: deeper particles carry `−S_CLIP`.
 pub const S_CLIP: f64 = 3.5;
@@ -286,18 +286,57 @@ fn node_box(px: f64, py: f64, rad: f64, grid: &GridSpec) -> Option<NodeBox> {
 }
 
 /// A window of the grid's nodes held row-major in a buffer: node `(j0, i0)` first, `width`
-/// nodes per row, rows `j0 ..= j1`.
-struct Window<'a> {
-    buf: &'a mut [f64],
+/// nodes per row plus `LANES − 1` of padding (see [`Window::stride`]), rows `j0 ..= j1`.
+struct Window {
+    buf: Vec<f32>,
     j0: usize,
     j1: usize,
     i0: usize,
     width: usize,
 }
 
-impl Window<'_> {
-    /// `node = min(node, |node − p| + v)` on the window's nodes within `rad` of the particle at
-    /// `(px, py)` (offsets from the grid origin): one particle's splat.
+/// Nodes per step of a particle's splat.
+const LANES: usize = 8;
+
+impl Window {
+    /// The nodes `(j0 ..= j1, i0 .. i0 + width)`, every one at `band`.
+    fn new(j0: usize, j1: usize, i0: usize, width: usize, band: f64) -> Self {
+        Window {
+            buf: vec![band as f32; (j1 - j0 + 1) * Self::stride(width)],
+            j0,
+            j1,
+            i0,
+            width,
+        }
+    }
+
+    /// Buffer entries per row of `width` nodes: a particle's columns are swept in whole groups
+    /// of `LANES` from its first, so a group may run past the row's last node.
+    fn stride(width: usize) -> usize {
+        width + LANES - 1
+    }
+
+    /// The window's nodes, row-major, in f64 and at most `band` (`band` rounded to f32 may
+    /// lie above it).
+    fn write_to(&self, out: &mut [f64], band: f64) {
+        let rows = self.buf.chunks_exact(Self::stride(self.width));
+        for (o, r) in out.chunks_exact_mut(self.width).zip(rows) {
+            for (o, &x) in o.iter_mut().zip(&r[..self.width]) {
+                *o = (x as f64).min(band);
+            }
+        }
+    }
+
+    /// `node = min(node, |node − p| + v)` on the window's nodes of the box within `rad` of
+    /// the particle at `(px, py)` (offsets from the grid origin): one particle's splat.
+    ///
+    /// In f32, eight nodes at a time, without branches (whether a node is in the disc, and
+    /// whether the particle lowers it, are coin flips at the disc's rim); a lane past the box
+    /// changes nothing. Every node of the grid gets the same arithmetic in any window (node
+    /// coordinates from their indices, IEEE square roots), so the tiles' field is the whole
+    /// field's. f32 because the values matter to the isolines at the grid's scale only: their
+    /// rounding is below 10⁻⁶ of the distance from the grid's origin, and a group of nodes costs
+    /// one square root of eight lanes where f64 took two of four.
     #[inline]
     fn splat(&mut self, px: f64, py: f64, v: f64, rad: f64, dx: f64, ((ja, jb), (ia, ib)): NodeBox) {
         let (ja, jb) = (ja.max(self.j0), jb.min(self.j1));
@@ -305,38 +344,31 @@ impl Window<'_> {
         if ja > jb || ia > ib {
             return;
         }
-        let r2 = rad * rad;
-        // Four nodes at a time, without branches (whether a node is in the disc, and whether
-        // the particle lowers it, are coin flips at the disc's rim); the same arithmetic per
-        // node as one at a time (IEEE square roots), so the field is the same.
-        let (vr2, vv, vdx, vpx) = (f64x4::splat(r2), f64x4::splat(v), f64x4::splat(dx), f64x4::splat(px));
-        let lanes = f64x4::from([0.0, 1.0, 2.0, 3.0]);
+        let stride = Self::stride(self.width);
+        let (px, py, v, dx) = (px as f32, py as f32, v as f32, dx as f32);
+        let (vr2, vv, vdx, vpx) = (
+            f32x8::splat((rad * rad) as f32),
+            f32x8::splat(v),
+            f32x8::splat(dx),
+            f32x8::splat(px),
+        );
+        let last = f32x8::splat(ib as f32);
+        let lanes = f32x8::from([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
         for j in ja..=jb {
-            let ddy = j as f64 * dx - py;
-            let vddy2 = f64x4::splat(ddy * ddy);
-            let base = (j - self.j0) * self.width;
-            let row = &mut self.buf[base + (ia - self.i0)..=base + (ib - self.i0)];
-            let mut chunks = row.chunks_exact_mut(4);
-            let mut ii = ia;
-            for c in &mut chunks {
-                let ddx = (f64x4::splat(ii as f64) + lanes) * vdx - vpx;
+            let ddy = j as f32 * dx - py;
+            let vddy2 = f32x8::splat(ddy * ddy);
+            let row = &mut self.buf[(j - self.j0) * stride..];
+            for ii in (ia..=ib).step_by(LANES) {
+                let c: &mut [f32; LANES] = (&mut row[ii - self.i0..ii - self.i0 + LANES])
+                    .try_into()
+                    .expect("LANES nodes");
+                let col = f32x8::splat(ii as f32) + lanes;
+                let ddx = col * vdx - vpx;
                 let d2 = ddx * ddx + vddy2;
                 let t = d2.sqrt() + vv;
-                let old = f64x4::from([c[0], c[1], c[2], c[3]]);
-                let new = (d2.cmp_lt(vr2) & t.cmp_lt(old)).blend(t, old);
-                c.copy_from_slice(&new.to_array());
-                ii += 4;
-            }
-            for node in chunks.into_remainder() {
-                let ddx = ii as f64 * dx - px;
-                let d2 = ddx * ddx + ddy * ddy;
-                if d2 < r2 {
-                    let t = d2.sqrt() + v;
-                    if t < *node {
-                        *node = t;
-                    }
-                }
-                ii += 1;
+                let old = f32x8::from(*c);
+                let lower = col.cmp_le(last) & d2.cmp_lt(vr2) & t.cmp_lt(old);
+                *c = lower.blend(t, old).to_array();
             }
         }
     }
@@ -376,13 +408,7 @@ pub fn splat_grid(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings
     let mut field = vec![settings.band; nx * ny];
     field.par_chunks_mut(STRIP * nx).enumerate().for_each(|(s, rows)| {
         let j0 = s * STRIP;
-        let mut w = Window {
-            j1: j0 + rows.len() / nx - 1,
-            buf: rows,
-            j0,
-            i0: 0,
-            width: nx,
-        };
+        let mut w = Window::new(j0, j0 + rows.len() / nx - 1, 0, nx, settings.band);
         for &i in &members[count[s] as usize..count[s + 1] as usize] {
             let (p, v) = (positions[i as usize], value[i as usize]);
             let b = boxes[i as usize].expect("bucketed particles have a box");
@@ -395,6 +421,7 @@ pub fn splat_grid(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings
                 b,
             );
         }
+        w.write_to(rows, settings.band);
     });
     let gated = value.iter().filter(|v| **v >= -settings.gate).count();
     Ok(Splat { field, gated })
@@ -448,13 +475,19 @@ pub(crate) fn splat_isolines_checked(
     level: f64,
 ) -> SplatIsolines {
     let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
-    let gated = value.iter().filter(|v| **v >= -settings.gate).count();
+    // The gate's particles, found in parallel (in particle order).
+    let gated: Vec<u32> = value
+        .par_iter()
+        .enumerate()
+        .filter(|(_, v)| **v >= -settings.gate)
+        .map(|(i, _)| i as u32)
+        .collect();
     if nx < 2 || ny < 2 {
         return SplatIsolines {
             lines: Vec::new(),
             tiles: 0,
             tiles_total: 0,
-            gated,
+            gated: gated.len(),
             splats: 0,
         };
     }
@@ -468,14 +501,12 @@ pub(crate) fn splat_isolines_checked(
     };
     let offset = |p: &[f64; 2]| (p[0] - grid.origin[0], p[1] - grid.origin[1]);
     let mut marked = vec![false; ntx * nty];
-    for (p, &v) in positions.iter().zip(value) {
-        if v >= -settings.gate {
-            let (px, py) = offset(p);
-            if let Some(b) = node_box(px, py, reach(&settings, v), &grid) {
-                let ((ta, tb), (sa, sb)) = tiles_of(b);
-                for tj in ta..=tb {
-                    marked[tj * ntx + sa..=tj * ntx + sb].iter_mut().for_each(|m| *m = true);
-                }
+    for &i in &gated {
+        let (px, py) = offset(&positions[i as usize]);
+        if let Some(b) = node_box(px, py, reach(&settings, value[i as usize]), &grid) {
+            let ((ta, tb), (sa, sb)) = tiles_of(b);
+            for tj in ta..=tb {
+                marked[tj * ntx + sa..=tj * ntx + sb].iter_mut().for_each(|m| *m = true);
             }
         }
     }
@@ -552,14 +583,7 @@ pub(crate) fn splat_isolines_checked(
         .par_iter()
         .map(|&t| {
             let tn = TileNodes::of(t / ntx, t % ntx, nx, ny);
-            let mut vals = vec![settings.band; tn.len()];
-            let mut w = Window {
-                buf: &mut vals,
-                j0: tn.j0,
-                j1: tn.j1,
-                i0: tn.i0,
-                width: tn.width(),
-            };
+            let mut w = Window::new(tn.j0, tn.j1, tn.i0, tn.width(), settings.band);
             for &i in &members[start[t] as usize..start[t + 1] as usize] {
                 let (p, v) = (positions[i as usize], value[i as usize]);
                 let (px, py) = offset(&p);
@@ -568,6 +592,8 @@ pub(crate) fn splat_isolines_checked(
                     w.splat(px, py, v, rad, dx, b);
                 }
             }
+            let mut vals = vec![0.0; tn.len()];
+            w.write_to(&mut vals, settings.band);
             tile_piece(&vals, tn, &grid, level)
         })
         .collect();
@@ -575,7 +601,7 @@ pub(crate) fn splat_isolines_checked(
         lines: link_pieces(pieces),
         tiles: tiles.len(),
         tiles_total: ntx * nty,
-        gated,
+        gated: gated.len(),
         splats,
     }
 }
@@ -687,17 +713,18 @@ mod tests {
             for i in 0..grid.nx {
                 // The min over the terms each particle is splatted with (module docs), in
                 // the splat's own arithmetic (offsets from the grid origin).
-                let mut want = st.band;
+                let mut want = st.band as f32;
+                let dx = grid.dx as f32;
                 for (p, vi) in pts.iter().zip(&v) {
-                    let (px, py) = (p[0] - grid.origin[0], p[1] - grid.origin[1]);
-                    let (ddx, ddy) = (i as f64 * grid.dx - px, j as f64 * grid.dx - py);
-                    let r = (ddx * ddx + ddy * ddy).sqrt();
+                    let (px, py) = ((p[0] - grid.origin[0]) as f32, (p[1] - grid.origin[1]) as f32);
+                    let (ddx, ddy) = (i as f32 * dx - px, j as f32 * dx - py);
+                    let d2 = ddx * ddx + ddy * ddy;
                     let reach = if *vi >= -st.gate { st.band - vi } else { st.core };
-                    if r < reach {
-                        want = want.min(r + vi);
+                    if d2 < (reach * reach) as f32 {
+                        want = want.min(d2.sqrt() + *vi as f32);
                     }
                 }
-                assert_eq!(sp.field[j * grid.nx + i], want, "node ({j}, {i})");
+                assert_eq!(sp.field[j * grid.nx + i], (want as f64).min(st.band), "node ({j}, {i})");
             }
         }
     }
