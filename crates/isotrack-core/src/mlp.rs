@@ -104,7 +104,7 @@ impl Mlp {
         // The AVX-512 kernel reads layer 1 in its stored (out, in) order; the others want it
         // transposed (built per call: 8 KB, negligible beside the rows).
         let mut w1t = Vec::new();
-        if !(kernel == Kernel::Avx512 && H1 == 64 && H2 == 32) {
+        if !(matches!(kernel, Kernel::Avx512 | Kernel::Avx2Lanes) && H1 == 64 && H2 == 32) {
             w1t = vec![[0.0f32; H2]; H1];
             for o in 0..H2 {
                 for c in 0..H1 {
@@ -203,13 +203,16 @@ impl Mlp {
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Kernel {
     Scalar,
+    /// One row at a time in 256-bit registers (any slope).
     Avx2,
+    /// Rows in the lanes of 256-bit registers (0 ≤ slope ≤ 1).
+    Avx2Lanes,
     Avx512,
 }
 
 impl Kernel {
-    /// The widest the CPU supports. (AVX-512 computes LeakyReLU as max(v, s·v), which needs
-    /// 0 ≤ s ≤ 1: always so for trained models.)
+    /// The widest the CPU supports. (The kernels with rows in the lanes compute LeakyReLU as
+    /// max(v, s·v), which needs 0 ≤ s ≤ 1: always so for trained models.)
     fn best(slope: f32) -> Kernel {
         #[cfg(target_arch = "x86_64")]
         {
@@ -217,7 +220,11 @@ impl Kernel {
                 return Kernel::Avx512;
             }
             if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                return Kernel::Avx2;
+                return if (0.0..=1.0).contains(&slope) {
+                    Kernel::Avx2Lanes
+                } else {
+                    Kernel::Avx2
+                };
             }
         }
         let _ = slope;
@@ -251,7 +258,10 @@ impl<const H1: usize, const H2: usize> Fused<'_, H1, H2> {
             Kernel::Avx512 if H1 == 64 && H2 == 32 => unsafe { self.rows_avx512(x, out) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above, for AVX2 and FMA.
-            Kernel::Avx2 => unsafe { self.rows_avx2(x, out) },
+            Kernel::Avx2Lanes if H1 == 64 && H2 == 32 => unsafe { self.rows_avx2_lanes(x, out) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX2 and FMA.
+            Kernel::Avx2 | Kernel::Avx2Lanes => unsafe { self.rows_avx2(x, out) },
             _ => self.rows_generic::<false>(x, out),
         }
     }
@@ -260,6 +270,88 @@ impl<const H1: usize, const H2: usize> Fused<'_, H1, H2> {
     #[target_feature(enable = "avx2,fma")]
     unsafe fn rows_avx2(&self, x: &[f32], out: &mut [f32]) {
         self.rows_generic::<true>(x, out)
+    }
+
+    /// Rows in the lanes of 256-bit registers, as [`Fused::rows_avx512`] with half the lanes:
+    /// 16 rows (two registers) at a time; inputs copied into columns; layer 0 four outputs at a
+    /// time into an L1 buffer of 64 × 2 registers; layer 1 four outputs at a time (eight
+    /// accumulators, so that the two activation loads and four weight broadcasts per input
+    /// keep to the sixteen registers), each finished output folded into the 1-output layer.
+    /// Measured on a 2-core AMD EPYC (AVX2, no AVX-512): about twice the rows a second of the
+    /// row-at-a-time kernel. Only for H1 = 64, H2 = 32.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn rows_avx2_lanes(&self, x: &[f32], out: &mut [f32]) {
+        use std::arch::x86_64::*;
+        const G: usize = 16;
+        let nin = self.nin;
+        let slope = _mm256_set1_ps(self.slope);
+        let leaky = |v: __m256| _mm256_max_ps(v, _mm256_mul_ps(v, slope));
+        let mut h1 = [[_mm256_setzero_ps(); 2]; 64];
+        let mut cols = [[0.0f32; G]; FUSED_MAX_IN];
+        let w1 = self.w1.as_ptr();
+        for (blk, o) in out.chunks_mut(G).enumerate() {
+            let rows = o.len();
+            let xb = &x[blk * G * nin..(blk * G + rows) * nin];
+            for (r, xr) in xb.chunks_exact(nin).enumerate() {
+                for c in 0..nin {
+                    cols[c][r] = xr[c];
+                }
+            }
+            for col in cols.iter_mut().take(nin) {
+                col[rows..].iter_mut().for_each(|v| *v = 0.0);
+            }
+            let mut xc = [[_mm256_setzero_ps(); 2]; FUSED_MAX_IN];
+            for c in 0..nin {
+                for g in 0..2 {
+                    xc[c][g] = _mm256_loadu_ps(cols[c].as_ptr().add(8 * g));
+                }
+            }
+            for ob in 0..16 {
+                let mut acc = [[_mm256_setzero_ps(); 2]; 4];
+                for j in 0..4 {
+                    let b = _mm256_set1_ps(self.b0[4 * ob + j]);
+                    acc[j] = [b, b];
+                }
+                for c in 0..nin {
+                    for j in 0..4 {
+                        let w = _mm256_set1_ps(self.w0[4 * ob + j][c]);
+                        acc[j][0] = _mm256_fmadd_ps(w, xc[c][0], acc[j][0]);
+                        acc[j][1] = _mm256_fmadd_ps(w, xc[c][1], acc[j][1]);
+                    }
+                }
+                for j in 0..4 {
+                    h1[4 * ob + j] = [leaky(acc[j][0]), leaky(acc[j][1])];
+                }
+            }
+            let b2 = _mm256_set1_ps(self.b2);
+            let mut res = [b2, b2];
+            for ob in 0..8 {
+                let mut acc = [[_mm256_setzero_ps(); 2]; 4];
+                for j in 0..4 {
+                    let b = _mm256_set1_ps(self.b1[4 * ob + j]);
+                    acc[j] = [b, b];
+                }
+                for c in 0..64 {
+                    let (ha, hb) = (h1[c][0], h1[c][1]);
+                    for j in 0..4 {
+                        // SAFETY: (4·ob + j)·64 + c < 32·64 = w1.len() (checked in `Mlp::new`).
+                        let w = _mm256_set1_ps(*w1.add((4 * ob + j) * 64 + c));
+                        acc[j][0] = _mm256_fmadd_ps(w, ha, acc[j][0]);
+                        acc[j][1] = _mm256_fmadd_ps(w, hb, acc[j][1]);
+                    }
+                }
+                for j in 0..4 {
+                    let w = _mm256_set1_ps(self.w2[4 * ob + j]);
+                    res[0] = _mm256_fmadd_ps(w, leaky(acc[j][0]), res[0]);
+                    res[1] = _mm256_fmadd_ps(w, leaky(acc[j][1]), res[1]);
+                }
+            }
+            let mut tmp = [0.0f32; G];
+            _mm256_storeu_ps(tmp.as_mut_ptr(), res[0]);
+            _mm256_storeu_ps(tmp.as_mut_ptr().add(8), res[1]);
+            o.copy_from_slice(&tmp[..rows]);
+        }
     }
 
     /// Rows in the lanes of 512-bit registers, 32 rows (two registers) at a time, so every
@@ -497,7 +589,7 @@ mod tests {
             #[cfg(target_arch = "x86_64")]
             {
                 if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                    kernels.push(Kernel::Avx2);
+                    kernels.extend([Kernel::Avx2, Kernel::Avx2Lanes]);
                 }
                 if std::arch::is_x86_feature_detected!("avx512f") {
                     kernels.push(Kernel::Avx512);
