@@ -28,9 +28,10 @@ def _target(sim):
     return _core.surface_distance(pos, p.radius, p.r_zb, 0.25 * p.d, _core.SURFACE_CLIP * p.d) / p.d
 
 
-def _surface_model(path, features=("n", "wsum", "offset", "lam2", "grad"), bias=-1.0):
+def _surface_model(path, features=("n", "wsum", "offset", "lam2", "grad"), bias=-1.0, weights=None):
     k = len(features)
-    save_model(path, "linear", {"layers.0.weight": np.zeros((1, k)), "layers.0.bias": np.zeros(1)},
+    w = np.zeros((1, k)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(1, k)
+    save_model(path, "linear", {"layers.0.weight": w, "layers.0.bias": np.zeros(1)},
                layers=[k, 1], activation="none", negative_slope=0.0, features=list(features),
                feature_mean=np.zeros(k), feature_std=np.ones(k), target_mean=bias, target_std=1.0,
                offset_c=0.0, training={}, target="surface_distance", feature_set="invariant", units="d")
@@ -115,6 +116,23 @@ def test_a_surface_model_draws_with_the_splat_and_a_paper_model_is_refused_there
         isotrack.Tracker(frame.params, paper, method="splat")
     const = isotrack.constant_model(-0.8, like=m)
     assert const.target == "surface_distance" and isotrack.Tracker(frame.params, const).method == "splat"
+
+
+def test_the_tracker_feeds_a_model_its_own_features_in_its_own_order(frame, tmp_path):
+    # A model of a subset of the invariant features, out of their canonical order: the
+    # tracker's values at the asked particles are the model applied to those columns.
+    names = ("top", "n", "grad")
+    w = np.array([0.25, -0.01, 0.5])
+    m = _surface_model(tmp_path / "o.safetensors", features=names, weights=w)
+    p = frame.params
+    out = isotrack.Tracker(p, m).frame(frame, phi=False, truth=False)
+    X = isotrack.neighborhood_features(frame.positions, frame.density, frame.pressure, p)
+    cols = [list(isotrack.INVARIANT_FEATURES).index(n) for n in names]
+    asked = _core.asked_particles(frame.positions.astype(np.float64), np.asarray(frame.neighbors, np.int32),
+                                  p.d, p.h)
+    want = -1.0 + X[asked][:, cols].astype(np.float64) @ w
+    np.testing.assert_allclose(out.phi_hat[asked], want, rtol=1e-5, atol=1e-5)
+    assert np.ptp(want) > 0.5  # the columns differ: a wrong order would show
 
 
 def test_surface_dataset_holds_invariant_features_and_the_distance_target(tmp_path):

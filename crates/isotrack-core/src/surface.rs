@@ -536,6 +536,23 @@ pub(crate) fn splat_isolines_checked(
         let (tx, ty) = ((ux as i32 as usize).min(ntx - 1), (uy as i32 as usize).min(nty - 1));
         !near[ty * ntx + tx]
     };
+    // The tiles holding the nodes a particle reaches within `rad` along one axis, a superset
+    // without divisions: the node span from products with 1/dx, one node wider on the side
+    // a product's rounding could cut (the splat below takes the exact box; a tile holding
+    // none of it gets nothing from the particle).
+    let inv_dx = 1.0 / dx;
+    let tile_span = |p: f64, rad: f64, n: usize, nt: usize| -> Option<(usize, usize)> {
+        let (lo, hi) = ((p - rad) * inv_dx, (p + rad) * inv_dx);
+        if hi < -1.0 || lo > n as f64 {
+            return None;
+        }
+        // (`as i32` on values clamped at 0: the floor, one instruction.)
+        let (a, b) = (
+            lo.max(0.0) as i32 as usize,
+            (hi.max(0.0) as i32 as usize + 1).min(n - 1),
+        );
+        Some((a.saturating_sub(1) / TILE, (b / TILE).min(nt - 1)))
+    };
     // (tile, particle) for every particle reaching a marked tile, chunk by chunk in particle
     // order, then bucketed by tile (a stable counting sort).
     let pairs: Vec<Vec<(u32, u32)>> = positions
@@ -549,10 +566,11 @@ pub(crate) fn splat_isolines_checked(
                 if v < -settings.gate && deep_skipped(px, py) {
                     continue;
                 }
-                let Some(b) = node_box(px, py, reach(&settings, v), &grid) else {
+                let rad = reach(&settings, v);
+                let (Some((ta, tb)), Some((sa, sb))) = (tile_span(py, rad, ny, nty), tile_span(px, rad, nx, ntx))
+                else {
                     continue;
                 };
-                let ((ta, tb), (sa, sb)) = tiles_of(b);
                 for tj in ta..=tb {
                     for ti in sa..=sb {
                         if marked[tj * ntx + ti] {

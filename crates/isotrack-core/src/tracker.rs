@@ -290,6 +290,9 @@ impl Tracker {
             .iter()
             .map(|f| INVARIANT_FEATURES.iter().position(|g| g == f).expect("checked on load"))
             .collect();
+        if cols.iter().copied().eq(0..w) {
+            return Ok((which, all)); // the canonical order (the built-in model's)
+        }
         let mut x = vec![0f32; all.len() / w * cols.len()];
         for (row, src) in x.chunks_mut(cols.len()).zip(all.chunks(w)) {
             for (o, &c) in row.iter_mut().zip(&cols) {
