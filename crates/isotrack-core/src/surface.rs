@@ -475,19 +475,12 @@ pub(crate) fn splat_isolines_checked(
     level: f64,
 ) -> SplatIsolines {
     let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
-    // The gate's particles, found in parallel (in particle order).
-    let gated: Vec<u32> = value
-        .par_iter()
-        .enumerate()
-        .filter(|(_, v)| **v >= -settings.gate)
-        .map(|(i, _)| i as u32)
-        .collect();
     if nx < 2 || ny < 2 {
         return SplatIsolines {
             lines: Vec::new(),
             tiles: 0,
             tiles_total: 0,
-            gated: gated.len(),
+            gated: value.iter().filter(|v| **v >= -settings.gate).count(),
             splats: 0,
         };
     }
@@ -500,15 +493,29 @@ pub(crate) fn splat_isolines_checked(
         )
     };
     let offset = |p: &[f64; 2]| (p[0] - grid.origin[0], p[1] - grid.origin[1]);
-    let mut marked = vec![false; ntx * nty];
-    for &i in &gated {
-        let (px, py) = offset(&positions[i as usize]);
-        if let Some(b) = node_box(px, py, reach(&settings, value[i as usize]), &grid) {
-            let ((ta, tb), (sa, sb)) = tiles_of(b);
-            for tj in ta..=tb {
-                marked[tj * ntx + sa..=tj * ntx + sb].iter_mut().for_each(|m| *m = true);
+    // The gate's particles and the tiles their discs reach, chunk by chunk in parallel.
+    let reached: Vec<(usize, Vec<u32>)> = positions
+        .par_chunks(PICK_CHUNK)
+        .zip(value.par_chunks(PICK_CHUNK))
+        .map(|(ps, vs)| {
+            let (mut count, mut tiles) = (0, Vec::new());
+            for (p, &v) in ps.iter().zip(vs) {
+                if v >= -settings.gate {
+                    count += 1;
+                    let (px, py) = offset(p);
+                    if let Some(b) = node_box(px, py, reach(&settings, v), &grid) {
+                        let ((ta, tb), (sa, sb)) = tiles_of(b);
+                        tiles.extend((ta..=tb).flat_map(|tj| (sa..=sb).map(move |ti| (tj * ntx + ti) as u32)));
+                    }
+                }
             }
-        }
+            (count, tiles)
+        })
+        .collect();
+    let gated = reached.iter().map(|r| r.0).sum();
+    let mut marked = vec![false; ntx * nty];
+    for &t in reached.iter().flat_map(|r| &r.1) {
+        marked[t as usize] = true;
     }
     // Deep particles reach `core` around themselves: those whose own tile lies more than
     // `core + dx` (in whole tiles; a node on a tile's edge is in both tiles) from every marked
@@ -619,7 +626,7 @@ pub(crate) fn splat_isolines_checked(
         lines: link_pieces(pieces),
         tiles: tiles.len(),
         tiles_total: ntx * nty,
-        gated: gated.len(),
+        gated,
         splats,
     }
 }
