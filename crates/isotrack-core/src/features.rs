@@ -200,6 +200,57 @@ struct Lanes {
     d2: f32x4,
 }
 
+/// The offsets `p − q` of four cell-ordered points, rounded to f32, `away` for the point `i`
+/// itself: the scan's lanes (as the scalar tail of [`features_with`] computes them).
+#[inline(always)]
+fn offsets(pts: &[[f64; 2]], ids: &[u32], q: [f64; 2], i: u32, away: f32) -> (f32x4, f32x4) {
+    assert!(pts.len() == LANES && ids.len() == LANES);
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SSE2 is part of x86-64. The subtractions are the scalar ones, and a conversion rounds
+        // to nearest as `as f32` does, so the lanes are the scalar path's bit for bit.
+        // SAFETY: both slices hold four entries (asserted); `f32x4` is a `Pod` 16-byte vector,
+        // the layout of `__m128`.
+        unsafe {
+            let p = pts.as_ptr() as *const f64;
+            let (a, b) = (_mm_loadu_pd(p), _mm_loadu_pd(p.add(2)));
+            let (c, d) = (_mm_loadu_pd(p.add(4)), _mm_loadu_pd(p.add(6)));
+            let (qx, qy) = (_mm_set1_pd(q[0]), _mm_set1_pd(q[1]));
+            let x = _mm_movelh_ps(
+                _mm_cvtpd_ps(_mm_sub_pd(_mm_unpacklo_pd(a, b), qx)),
+                _mm_cvtpd_ps(_mm_sub_pd(_mm_unpacklo_pd(c, d), qx)),
+            );
+            let y = _mm_movelh_ps(
+                _mm_cvtpd_ps(_mm_sub_pd(_mm_unpackhi_pd(a, b), qy)),
+                _mm_cvtpd_ps(_mm_sub_pd(_mm_unpackhi_pd(c, d), qy)),
+            );
+            let me = _mm_castsi128_ps(_mm_cmpeq_epi32(
+                _mm_loadu_si128(ids.as_ptr() as *const __m128i),
+                _mm_set1_epi32(i as i32),
+            ));
+            let far = _mm_and_ps(me, _mm_set1_ps(away));
+            let x = _mm_or_ps(far, _mm_andnot_ps(me, x));
+            let y = _mm_or_ps(far, _mm_andnot_ps(me, y));
+            (
+                std::mem::transmute::<__m128, f32x4>(x),
+                std::mem::transmute::<__m128, f32x4>(y),
+            )
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let (mut ox, mut oy) = ([away; LANES], [away; LANES]);
+        for l in 0..LANES {
+            if ids[l] != i {
+                ox[l] = (pts[l][0] - q[0]) as f32;
+                oy[l] = (pts[l][1] - q[1]) as f32;
+            }
+        }
+        (f32x4::from(ox), f32x4::from(oy))
+    }
+}
+
 /// The largest lane.
 fn hmax(v: f32x4) -> f32 {
     v.to_array().into_iter().fold(f32::NEG_INFINITY, f32::max)
@@ -250,15 +301,25 @@ pub(crate) fn features_with(
             for (s0, s1) in index.grid.ranges_within(q[0], q[1], scan).iter_ranges() {
                 let (s0, s1) = (s0 as usize, s1 as usize);
                 for c in (s0..s1).step_by(LANES) {
-                    let (mut ox, mut oy) = ([away; LANES], [away; LANES]);
-                    for l in 0..(s1 - c).min(LANES) {
-                        if index.order[c + l] as usize != i {
-                            let p = index.sorted[c + l];
-                            ox[l] = (p[0] - q[0]) as f32;
-                            oy[l] = (p[1] - q[1]) as f32;
+                    let (ox, oy) = if c + LANES <= s1 {
+                        offsets(
+                            &index.sorted[c..c + LANES],
+                            &index.order[c..c + LANES],
+                            q,
+                            i as u32,
+                            away,
+                        )
+                    } else {
+                        let (mut ox, mut oy) = ([away; LANES], [away; LANES]);
+                        for l in 0..s1 - c {
+                            if index.order[c + l] as usize != i {
+                                let p = index.sorted[c + l];
+                                ox[l] = (p[0] - q[0]) as f32;
+                                oy[l] = (p[1] - q[1]) as f32;
+                            }
                         }
-                    }
-                    let (ox, oy) = (f32x4::from(ox), f32x4::from(oy));
+                        (f32x4::from(ox), f32x4::from(oy))
+                    };
                     lanes.push(Lanes {
                         ox,
                         oy,
