@@ -316,13 +316,14 @@ impl Window {
         width + LANES - 1
     }
 
-    /// The window's nodes, row-major, in f64 and at most `band` (`band` rounded to f32 may
-    /// lie above it).
+    /// The window's nodes, row-major, in f64: `band` itself where no splat lowered a node
+    /// (the buffer holds it rounded to f32), at most `band` elsewhere.
     fn write_to(&self, out: &mut [f64], band: f64) {
+        let band32 = band as f32;
         let rows = self.buf.chunks_exact(Self::stride(self.width));
         for (o, r) in out.chunks_exact_mut(self.width).zip(rows) {
             for (o, &x) in o.iter_mut().zip(&r[..self.width]) {
-                *o = (x as f64).min(band);
+                *o = if x >= band32 { band } else { (x as f64).min(band) };
             }
         }
     }
@@ -749,9 +750,16 @@ mod tests {
                         want = want.min(d2.sqrt() + *vi as f32);
                     }
                 }
-                assert_eq!(sp.field[j * grid.nx + i], (want as f64).min(st.band), "node ({j}, {i})");
+                let want = if want >= st.band as f32 {
+                    st.band
+                } else {
+                    (want as f64).min(st.band)
+                };
+                assert_eq!(sp.field[j * grid.nx + i], want, "node ({j}, {i})");
             }
         }
+        // Nodes no particle reaches are outside at exactly the clamp.
+        assert!(sp.field.contains(&st.band) && sp.field.iter().all(|&v| v <= st.band));
     }
 
     /// The isolines' vertices as bit patterns, sorted (two contours of one field link the
