@@ -49,6 +49,7 @@ def test_run_files_record_the_solver_and_its_settings(tmp_path):
         assert f.attrs["solver"] == "pbf"
         st = json.loads(f.attrs["solver_settings"])
         assert st["max_iterations"] >= st["min_iterations"] >= 1 and 0 < st["tolerance"] < 0.1
+        assert 0 <= st["chebyshev_rho"] < 1 and 0 < st["step_scale"] <= 1 and st["chebyshev_delay"] >= 1
         # Same layout as a WCSPH run.
         assert f["pressure"].shape == f["density"].shape == (3, f["positions"].shape[1])
         pos = f["positions"][2]

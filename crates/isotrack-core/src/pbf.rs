@@ -20,7 +20,10 @@
 //!    `s_corr` term is needed): `λ_i = −C_i / (Σ_k |∇_k C_i|² + ε)` and
 //!    `Δx_i = Σ_j (m/ρ0)(λ_i + λ_j) ∇W_ij + Σ_b (ψ_b/ρ0) λ_i ∇W_ib`, the boundary samples of
 //!    `boundary` (Akinci et al. 2012) entering the density as `ψ_b W_ib` and the constraint
-//!    gradient as fixed particles (so walls and obstacles do not leak). Iterations run until
+//!    gradient as fixed particles (so walls and obstacles do not leak). Each correction is
+//!    scaled by `step_scale` and, after `chebyshev_delay` plain ones, accelerated by the
+//!    Chebyshev semi-iterative method (Wang 2015): about half the iterations of plain Jacobi
+//!    at the same tolerance, and a calmer resting pool (design.md). Iterations run until
 //!    the mean compression `mean_i max(C_i, 0)` is at most `TOLERANCE` (at least
 //!    `MIN_ITERATIONS`, at most `MAX_ITERATIONS`); the stopping density pass is also the
 //!    step's density;
@@ -65,6 +68,14 @@ pub struct PbfSettings {
     pub relaxation: f64,
     /// XSPH viscosity coefficient `c` (dimensionless).
     pub xsph: f64,
+    /// Chebyshev acceleration of the Jacobi iterations (Wang 2015): the estimated spectral
+    /// radius `ρ` of one (scaled) Jacobi iteration; 0 turns it off.
+    pub chebyshev_rho: f64,
+    /// Plain Jacobi iterations before the acceleration starts.
+    pub chebyshev_delay: u32,
+    /// Each Jacobi correction is scaled by this (under-relaxation `γ`, which keeps the
+    /// accelerated iteration stable).
+    pub step_scale: f64,
 }
 
 impl Default for PbfSettings {
@@ -80,7 +91,15 @@ impl Default for PbfSettings {
 /// and did not cut the iterations in proportion; XSPH 0.02 → 0.05 took the d = 0.02 pool
 /// from 0.26 % to 0.18 %, 0.1 made it no calmer. The dam-break front hardly moves with any
 /// of them (within 0.5 %). A CFL of 0.8 halves the substeps of a splashing frame and doubles
-/// the iterations of each: no faster (design.md, "The PBF solver").
+/// the iterations of each: no faster (design.md, "The PBF solver"). The Chebyshev
+/// acceleration (session 15) was chosen on the same pool at d = 0.02, 0.018, 0.015, 0.012,
+/// 0.01 and 0.0075 and the dam break at d = 0.0075: ρ = 0.97 with `step_scale` 0.7 took
+/// 9 / 11 / 15.5 / 26 iterations per substep where plain Jacobi took 26 / 32 / 45 / 50 (the
+/// cap), pools as calm (0.08–0.19 % of `√(gH)`) and dp/dz 0.97–1.03 ρ0 g; ρ ≥ 0.93 unscaled,
+/// or a delay of 1, blew up; `step_scale` 0.6 was calmer still but its pressure gradient
+/// drifted to 0.92 and 1.15 ρ0 g at d = 0.02 and 0.018 (the multipliers of a short,
+/// accelerated solve are a poorer pressure estimate); ρ = 0.98–0.99 at 0.5–0.6 left the
+/// d = 0.02 pool at 2.5–5 % of `√(gH)`.
 pub const SETTINGS: PbfSettings = PbfSettings {
     cfl: 0.4,
     min_substeps: 2,
@@ -89,7 +108,42 @@ pub const SETTINGS: PbfSettings = PbfSettings {
     tolerance: 1e-3,
     relaxation: 0.01,
     xsph: 0.05,
+    chebyshev_rho: 0.97,
+    chebyshev_delay: 2,
+    step_scale: 0.7,
 };
+
+/// The over-relaxation weights of the Chebyshev semi-iterative method (Wang 2015, "A
+/// Chebyshev semi-iterative approach for accelerating projective and position-based
+/// dynamics"): `ω = 1` for the first `delay` corrections, then `2/(2 − ρ²)`, then
+/// `4/(4 − ρ² ω_prev)`, tending to `2/(1 + √(1 − ρ²))`.
+struct Chebyshev {
+    rho2: f64,
+    delay: u32,
+    omega: f64,
+}
+
+impl Chebyshev {
+    fn new(st: &PbfSettings) -> Chebyshev {
+        Chebyshev {
+            rho2: st.chebyshev_rho * st.chebyshev_rho,
+            delay: st.chebyshev_delay.max(1),
+            omega: 1.0,
+        }
+    }
+
+    /// The weight of correction number `k` (from 0) of a substep.
+    fn next(&mut self, k: u32) -> f32 {
+        self.omega = if self.rho2 == 0.0 || k < self.delay {
+            1.0
+        } else if k == self.delay {
+            2.0 / (2.0 - self.rho2)
+        } else {
+            4.0 / (4.0 - self.rho2 * self.omega)
+        };
+        self.omega as f32
+    }
+}
 
 /// PBF scratch (cell order, like the state) and statistics of the last substep.
 #[derive(Default, Clone)]
@@ -108,6 +162,9 @@ pub(crate) struct PbfState {
     /// `λ_i` of the current iteration and `Σ λ_i` over the substep's iterations.
     lambda: Vec<f32>,
     lam_sum: Vec<f32>,
+    /// Chebyshev: the positions and `Σ λ` of the iterate before the current one.
+    x_prev: Vec<[f32; 2]>,
+    lam_prev: Vec<f32>,
     /// `ε`, 1/m² (as `Σ|∇C|²`).
     eps: f32,
     settings: PbfSettings,
@@ -131,6 +188,8 @@ impl PbfState {
             py2: vec![0.0; n + LANES],
             lambda: vec![0.0; n + LANES],
             lam_sum: vec![0.0; n],
+            x_prev: vec![[0.0; 2]; n],
+            lam_prev: vec![0.0; n],
             eps: (st.relaxation * lattice_grad2(pr, kern, norm)) as f32,
             last_iterations: 0,
             total_iterations: 0,
@@ -207,12 +266,14 @@ impl Simulation {
         self.sort_by_keys();
         self.pbf_setup();
         let mut iters = 0u32;
+        let mut chebyshev = Chebyshev::new(&st);
         let err = loop {
             let err = self.pbf_lambda();
             if iters >= st.max_iterations || (iters >= st.min_iterations && err <= st.tolerance) {
                 break err;
             }
-            self.pbf_correct();
+            let omega = chebyshev.next(iters);
+            self.pbf_correct(omega, st.step_scale as f32);
             iters += 1;
         };
         self.pbf.last_iterations = iters;
@@ -323,9 +384,12 @@ impl Simulation {
             });
     }
 
-    /// One Jacobi position correction from the current `λ` (all particles at once), into
-    /// the positions and their columns.
-    fn pbf_correct(&mut self) {
+    /// One Jacobi position correction from the current `λ` (all particles at once), scaled
+    /// by `gamma`, into the positions and their columns; with `omega ≠ 1` the Chebyshev
+    /// step `x ← ω (x_jacobi − x_prev) + x_prev` from the iterate before the current one.
+    /// `Σ λ` follows the same recurrence, so the pressure stays the one the positions felt
+    /// (`x − x*` is `Σ λ` through the constraint gradients, to first order).
+    fn pbf_correct(&mut self, omega: f32, gamma: f32) {
         let kern = self.kernels;
         let m = self.params.mass as f32;
         let inv_rho0 = 1.0 / self.params.rho0 as f32;
@@ -340,9 +404,15 @@ impl Simulation {
             .zip(self.pbf.lam_sum.par_chunks_mut(CHUNK))
             .zip(self.pbf.px2.par_chunks_mut(CHUNK))
             .zip(self.pbf.py2.par_chunks_mut(CHUNK))
+            .zip(
+                self.pbf
+                    .x_prev
+                    .par_chunks_mut(CHUNK)
+                    .zip(self.pbf.lam_prev.par_chunks_mut(CHUNK)),
+            )
             .zip(chunks.par_iter())
             .enumerate()
-            .for_each(|(ci, ((((out, lsum), ox), oy), lists))| {
+            .for_each(|(ci, (((((out, lsum), ox), oy), (xp, lp)), lists))| {
                 for k in 0..out.len() {
                     let i = ci * CHUNK + k;
                     let (xi, li) = (x[i], lam[i]);
@@ -358,10 +428,18 @@ impl Simulation {
                             d[1] += f * dx[1];
                         }
                     }
-                    let q = [xi[0] + d[0], xi[1] + d[1]];
+                    let mut q = [xi[0] + gamma * d[0], xi[1] + gamma * d[1]];
+                    let mut l = lsum[k] + gamma * li;
+                    if omega != 1.0 {
+                        let p = xp[k];
+                        q = [omega * (q[0] - p[0]) + p[0], omega * (q[1] - p[1]) + p[1]];
+                        l = omega * (l - lp[k]) + lp[k];
+                    }
+                    xp[k] = xi;
+                    lp[k] = lsum[k];
                     out[k] = q;
                     (ox[k], oy[k]) = (q[0], q[1]);
-                    lsum[k] += li;
+                    lsum[k] = l;
                 }
             });
         std::mem::swap(&mut self.x, &mut self.tmp2);
@@ -511,4 +589,27 @@ fn correct_sums(
         dy += f * ey;
     });
     [lane_sum(dx), lane_sum(dy)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chebyshev_weights_start_plain_then_fall_to_the_optimal_over_relaxation() {
+        let st = SETTINGS;
+        let mut c = Chebyshev::new(&st);
+        let w: Vec<f32> = (0..200).map(|k| c.next(k)).collect();
+        assert!(w[..st.chebyshev_delay as usize].iter().all(|&x| x == 1.0));
+        let rho2 = st.chebyshev_rho * st.chebyshev_rho;
+        assert_eq!(w[st.chebyshev_delay as usize], (2.0 / (2.0 - rho2)) as f32);
+        let limit = 2.0 / (1.0 + (1.0 - rho2).sqrt());
+        assert!(((w[199] as f64) - limit).abs() < 1e-4, "{} against {limit}", w[199]);
+        assert!(w.windows(2).skip(st.chebyshev_delay as usize).all(|p| p[1] <= p[0]));
+        let mut off = Chebyshev::new(&PbfSettings {
+            chebyshev_rho: 0.0,
+            ..st
+        });
+        assert!((0..50).all(|k| off.next(k) == 1.0));
+    }
 }

@@ -46,7 +46,7 @@ fn slope(pts: &[(f64, f64)]) -> f64 {
 /// speed is at most 0.5 % of `√(gH)`, no particle has risen more than 1.5 d above the still
 /// surface at any time, the mean density is within 1 % of ρ0, and the pressure written to
 /// the state is hydrostatic (dp/dz within 6 % of ρ0 g, as asserted for WCSPH).
-fn pool_stays_at_rest(spacing: f64) {
+fn pool_stays_at_rest(spacing: f64) -> f64 {
     let (depth, width, g) = (0.3, 0.6, 9.81);
     let scene = Scene::parse(&tank(spacing, depth), None).unwrap();
     assert_eq!(scene.params.solver, Solver::Pbf);
@@ -96,15 +96,18 @@ fn pool_stays_at_rest(spacing: f64) {
     );
     assert!(rho_err <= 0.01, "mean density off by {:.3} %", 100.0 * rho_err);
     // The PBF pressure is the constraint's multiplier over the last second's substeps, a
-    // noisier estimate than WCSPH's equation of state: measured dp/dz 0.998 (d = 0.02) and
-    // 1.001 (d = 0.01) ρ0 g at the shipped settings, 0.91–1.10 at d = 0.02 across the
+    // noisier estimate than WCSPH's equation of state: measured dp/dz 0.967 (d = 0.02) and
+    // 1.026 (d = 0.01) ρ0 g at the shipped settings, 0.87–1.15 at d = 0.02–0.018 across the
     // settings tried; hence 10 % (WCSPH: 6 %).
     assert!((grad - 1.0).abs() < 0.10, "hydrostatic gradient {grad:.4} rho0 g");
+    sim.pbf_total_iterations() as f64 / sim.steps as f64
 }
 
 #[test]
 fn pbf_pool_released_at_rest_stays_at_rest_at_d_0_02() {
-    pool_stays_at_rest(0.02);
+    let iters = pool_stays_at_rest(0.02);
+    // The Chebyshev-accelerated iterations: 9 per substep measured, plain Jacobi 26.
+    assert!(iters < 15.0, "{iters:.1} iterations per substep");
 }
 
 #[test]

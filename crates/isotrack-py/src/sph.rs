@@ -306,6 +306,9 @@ impl Simulation {
                 st.set_item("tolerance", s.tolerance)?;
                 st.set_item("relaxation", s.relaxation)?;
                 st.set_item("xsph", s.xsph)?;
+                st.set_item("chebyshev_rho", s.chebyshev_rho)?;
+                st.set_item("chebyshev_delay", s.chebyshev_delay)?;
+                st.set_item("step_scale", s.step_scale)?;
             }
         }
         d.set_item("solver_settings", st)?;
