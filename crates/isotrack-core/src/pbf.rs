@@ -48,9 +48,9 @@
 use crate::kernels::Kernels;
 use crate::neighbors::NeighborRanges;
 use crate::scene::Params;
-use crate::sph::{Kick, Simulation, CHUNK, FLUID_REACH};
+use crate::sph::{scan_weighted, Kick, Simulation, WendlandForm, CHUNK, FLUID_REACH};
 use rayon::prelude::*;
-use wide::{f32x4, CmpLt};
+use wide::{f32x4, CmpGt, CmpLt};
 
 /// The fixed settings of the PBF solver (recorded in run files as `solver_settings`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -159,6 +159,10 @@ pub(crate) struct PbfState {
     /// The columns the position correction writes (swapped with `px`, `py`).
     px2: Vec<f32>,
     py2: Vec<f32>,
+    /// Velocities and densities as columns, for XSPH's candidate loop.
+    vx: Vec<f32>,
+    vy: Vec<f32>,
+    rc: Vec<f32>,
     /// `λ_i` of the current iteration and `Σ λ_i` over the substep's iterations.
     lambda: Vec<f32>,
     lam_sum: Vec<f32>,
@@ -186,6 +190,9 @@ impl PbfState {
             py: vec![0.0; n + LANES],
             px2: vec![0.0; n + LANES],
             py2: vec![0.0; n + LANES],
+            vx: vec![0.0; n + LANES],
+            vy: vec![0.0; n + LANES],
+            rc: vec![0.0; n + LANES],
             lambda: vec![0.0; n + LANES],
             lam_sum: vec![0.0; n],
             x_prev: vec![[0.0; 2]; n],
@@ -262,8 +269,10 @@ impl Simulation {
         let dt = self.clip_to_frame(dt, t_end);
         // Drag, gravity and the prediction, and the cells of `x*` for the sort: one pass.
         self.advance(dt, Kick::Gravity);
-        // One neighbor search per substep, at the predicted positions.
-        self.sort_by_keys();
+        // One neighbor search per substep, at the predicted positions: the cell order, the
+        // candidates of each particle and its boundary-sample list (the WCSPH densities pass,
+        // whose fluid lists and equation of state PBF does not use, is skipped).
+        self.sort_cells();
         self.pbf_setup();
         let mut iters = 0u32;
         let mut chebyshev = Chebyshev::new(&st);
@@ -283,15 +292,23 @@ impl Simulation {
         // (see the module header), clamped like WCSPH's: one pass.
         let inv_dt = 1.0 / dt as f32;
         let p_scale = -(self.params.rho0 / (dt * dt)) as f32;
+        let pbf = &mut self.pbf;
         self.v
             .par_iter_mut()
             .zip(self.p.par_iter_mut())
-            .zip(self.x.par_iter().zip(self.pbf.xs.par_iter()))
-            .zip(self.pbf.lam_sum.par_iter())
-            .for_each(|(((v, p), (x, xs)), &l)| {
+            .zip(self.x.par_iter().zip(pbf.xs.par_iter()))
+            .zip(pbf.lam_sum.par_iter().zip(self.rho.par_iter()))
+            .zip(
+                pbf.vx
+                    .par_iter_mut()
+                    .zip(pbf.vy.par_iter_mut())
+                    .zip(pbf.rc.par_iter_mut()),
+            )
+            .for_each(|((((v, p), (x, xs)), (&l, &r)), ((vx, vy), rc))| {
                 v[0] += (x[0] - xs[0]) * inv_dt;
                 v[1] += (x[1] - xs[1]) * inv_dt;
                 *p = (p_scale * l).max(0.0);
+                (*vx, *vy, *rc) = (v[0], v[1], r);
             });
         self.pbf_xsph();
         self.project_all();
@@ -360,27 +377,41 @@ impl Simulation {
     }
 
     /// After the sort, in one pass: `x*` kept, the cell rows around each particle at `x*`
-    /// (the iterations' candidates), the positions as columns and `Σ λ` zeroed.
+    /// (the iterations' candidates), its boundary samples within `h` (the lists of the
+    /// boundary sums), the positions as columns and `Σ λ` zeroed.
     fn pbf_setup(&mut self) {
-        let grid = &self.grid;
+        let (grid, bnd) = (&self.grid, &self.boundary);
+        let (h2, inv_h) = (self.kernels.h2, self.kernels.inv_h());
         let n = self.x.len();
         let far = NeighborRanges {
             ranges: [(0, 0); 5],
             len: 0,
         };
         self.pbf.ranges.resize(n, far);
-        let pbf = &mut self.pbf;
-        self.x
-            .par_iter()
-            .zip(pbf.xs.par_iter_mut())
-            .zip(pbf.ranges.par_iter_mut())
-            .zip(pbf.px.par_iter_mut().zip(pbf.py.par_iter_mut()))
-            .zip(pbf.lam_sum.par_iter_mut())
-            .for_each(|((((q, xs), rg), (a, b)), l)| {
-                *xs = *q;
-                *rg = grid.ranges_within(q[0] as f64, q[1] as f64, FLUID_REACH);
-                (*a, *b) = (q[0], q[1]);
-                *l = 0.0;
+        let (x, pbf) = (&self.x, &mut self.pbf);
+        self.fl_chunks
+            .par_iter_mut()
+            .zip(pbf.xs.par_chunks_mut(CHUNK))
+            .zip(pbf.ranges.par_chunks_mut(CHUNK))
+            .zip(pbf.px.par_chunks_mut(CHUNK).zip(pbf.py.par_chunks_mut(CHUNK)))
+            .zip(pbf.lam_sum.par_chunks_mut(CHUNK))
+            .enumerate()
+            .for_each(|(ci, ((((lists, xs), rg), (a, b)), l))| {
+                lists.bstart.clear();
+                lists.bnd.clear();
+                for k in 0..xs.len() {
+                    let q = x[ci * CHUNK + k];
+                    xs[k] = q;
+                    rg[k] = grid.ranges_within(q[0] as f64, q[1] as f64, FLUID_REACH);
+                    (a[k], b[k]) = (q[0], q[1]);
+                    l[k] = 0.0;
+                    lists.bstart.push(lists.bnd.len() as u32);
+                    if !bnd.is_empty() {
+                        let rb = bnd.grid.neighbor_ranges(q[0] as f64, q[1] as f64);
+                        scan_weighted::<WendlandForm>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, q, h2, inv_h);
+                    }
+                }
+                lists.bstart.push(lists.bnd.len() as u32);
             });
     }
 
@@ -448,35 +479,26 @@ impl Simulation {
     }
 
     /// XSPH viscosity with the symmetric weight `2m/(ρ_i + ρ_j)`, so linear momentum is
-    /// conserved pair by pair.
+    /// conserved pair by pair, over the candidates of the iterations (at the positions the
+    /// iterations left); the same loop counts each particle's fluid neighbors within `h`
+    /// (the state's `N`).
     fn pbf_xsph(&mut self) {
         let c = self.pbf.settings.xsph as f32;
-        if c == 0.0 {
-            return;
-        }
         let kern = self.kernels;
         let cw = 2.0 * self.params.mass as f32 * kern.wendland_coef() * self.kernel_norm * c;
         let inv_h = kern.inv_h();
-        let (x, v, rho, chunks) = (&self.x, &self.v, &self.rho, &self.fl_chunks);
+        let (x, v, rho, pbf) = (&self.x, &self.v, &self.rho, &self.pbf);
         self.tmp2
             .par_chunks_mut(CHUNK)
-            .zip(chunks.par_iter())
+            .zip(self.nnb.par_chunks_mut(CHUNK))
             .enumerate()
-            .for_each(|(ci, (out, lists))| {
+            .for_each(|(ci, (out, nnb))| {
                 for k in 0..out.len() {
                     let i = ci * CHUNK + k;
-                    let (xi, vi, ri) = (x[i], v[i], rho[i]);
-                    let mut dv = [0.0f32; 2];
-                    for &j in &lists.fluid[lists.fstart[k] as usize..lists.fstart[k + 1] as usize] {
-                        let j = j as usize;
-                        let xj = x[j];
-                        let dx = [xi[0] - xj[0], xi[1] - xj[1]];
-                        let (_, s) = wendland((dx[0] * dx[0] + dx[1] * dx[1]).sqrt(), inv_h);
-                        let f = cw * s / (ri + rho[j]);
-                        dv[0] += f * (v[j][0] - vi[0]);
-                        dv[1] += f * (v[j][1] - vi[1]);
-                    }
+                    let vi = v[i];
+                    let (dv, n) = xsph_sums(pbf, &pbf.ranges[i], x[i], vi, rho[i], inv_h, cw);
                     out[k] = [vi[0] + dv[0], vi[1] + dv[1]];
+                    nnb[k] = n;
                 }
             });
         std::mem::swap(&mut self.v, &mut self.tmp2);
@@ -589,6 +611,32 @@ fn correct_sums(
         dy += f * ey;
     });
     [lane_sum(dx), lane_sum(dy)]
+}
+
+/// XSPH's `Σ_j cw W̃_ij (v_j − v_i) / (ρ_i + ρ_j)` over the candidate slots of `rg` (the
+/// self slot adds zero) and the number of candidates within `h` other than the particle
+/// itself.
+#[inline(always)]
+fn xsph_sums(
+    pbf: &PbfState,
+    rg: &NeighborRanges,
+    xi: [f32; 2],
+    vi: [f32; 2],
+    ri: f32,
+    inv_h: f32,
+    cw: f32,
+) -> ([f32; 2], u32) {
+    let (one, four, c) = (f32x4::splat(1.0), f32x4::splat(4.0), f32x4::splat(cw));
+    let (vi0, vi1, ri) = (f32x4::splat(vi[0]), f32x4::splat(vi[1]), f32x4::splat(ri));
+    let (mut dx, mut dy, mut n) = (f32x4::ZERO, f32x4::ZERO, 0u32);
+    for_each_block(&pbf.px, &pbf.py, rg, xi, inv_h, |k, _, _, _, q, t| {
+        let t2 = t * t;
+        let f = c * t2 * t2 * (one + four * q) / (ri + load(&pbf.rc, k));
+        dx += f * (load(&pbf.vx, k) - vi0);
+        dy += f * (load(&pbf.vy, k) - vi1);
+        n += t.cmp_gt(f32x4::ZERO).move_mask().count_ones();
+    });
+    ([lane_sum(dx), lane_sum(dy)], n - 1)
 }
 
 #[cfg(test)]

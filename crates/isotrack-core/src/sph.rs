@@ -191,7 +191,7 @@ pub struct Simulation {
     pub(crate) id: Vec<u32>,
     pub(crate) rho: Vec<f32>,
     pub(crate) p: Vec<f32>,
-    nnb: Vec<u32>,
+    pub(crate) nnb: Vec<u32>,
     acc: Vec<[f32; 2]>,
     /// Per particle what its neighbors read in the force pass (written by the densities pass).
     aux: Vec<PairState>,
@@ -524,6 +524,17 @@ impl Simulation {
 
     /// [`Simulation::sort_and_neighbors`] with the cells of the positions already in `keys`.
     pub(crate) fn sort_by_keys(&mut self) {
+        self.sort_cells();
+        // One match per pass: the loops are monomorphised per kernel, no branch per pair.
+        match self.params.kernel {
+            Kernel::Wendland => self.densities::<WendlandForm>(),
+            Kernel::Muller => self.densities::<MullerForm>(),
+        }
+    }
+
+    /// The particles into cell order by `keys` (ties by id), the per-particle arrays
+    /// permuted with them.
+    pub(crate) fn sort_cells(&mut self) {
         let grid = &mut self.grid;
         grid.sort(&self.keys, &mut self.order);
         // Ties within a cell by particle id: the order then depends only on the positions.
@@ -556,11 +567,6 @@ impl Simulation {
         std::mem::swap(&mut self.v, &mut self.tmp_v);
         std::mem::swap(&mut self.id, &mut self.tmp_id);
         std::mem::swap(&mut self.active, &mut self.tmp_active);
-        // One match per pass: the loops are monomorphised per kernel, no branch per pair.
-        match self.params.kernel {
-            Kernel::Wendland => self.densities::<WendlandForm>(),
-            Kernel::Muller => self.densities::<MullerForm>(),
-        }
     }
 
     /// Neighbor lists, density, pressure and counts of the cell-ordered particles.
@@ -1102,7 +1108,7 @@ unsafe fn wendland_sums_avx(
 
 /// The per-pair formulas of one [`Kernel`]. Each pass matches on `Params::kernel` once and
 /// runs its loops monomorphised for that form, so no pair loop branches on the choice.
-trait Form {
+pub(crate) trait Form {
     /// The Wendland form (the one the AVX pair loop implements).
     const WENDLAND: bool;
     /// Constant of the density shape, before `kernel_norm`.
@@ -1120,7 +1126,7 @@ trait Form {
 }
 
 /// [`Kernel::Wendland`]: Wendland C2 density and gradient, boundary force `−ψ_b p_i/ρ_i² ∇W`.
-struct WendlandForm;
+pub(crate) struct WendlandForm;
 
 impl Form for WendlandForm {
     const WENDLAND: bool = true;
@@ -1473,7 +1479,7 @@ unsafe fn scan_weighted_wendland_avx2(
 
 /// As [`scan`] for boundary samples, weighting each by its `psi` (no self to skip).
 #[inline(always)]
-fn scan_weighted<F: Form>(
+pub(crate) fn scan_weighted<F: Form>(
     out: &mut Vec<u32>,
     x: &[[f32; 2]],
     psi: &[f32],

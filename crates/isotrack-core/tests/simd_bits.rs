@@ -21,22 +21,16 @@ fn checksum(text: &str, steps: u64, threads: usize, simd: bool) -> (usize, u64) 
     (sim.len(), state_hash(&sim, true))
 }
 
-/// The scene with `[physics] solver = "pbf"` appended (it has no `[physics]` table).
-fn pbf(text: &str) -> String {
-    assert!(!text.contains("[physics]"));
-    format!("{text}\n[physics]\nsolver = \"pbf\"\n")
-}
-
-/// (scene, steps, expected particle count, checksum at 2673d77). PBF (whose steps are substeps
-/// of several constraint iterations, each a density pass) for 300 steps only, to keep it short;
-/// 2673d77 gave 757944248742708866 after 2000.
+/// (scene, steps, expected particle count, checksum at 2673d77). PBF is not here: since its
+/// substeps skip the WCSPH densities pass (session 15) no AVX2 loop of this file runs under
+/// it, and its own loops changed (the Chebyshev iterations); `tests/pbf.rs` checks that it
+/// gives the same bits on 1 and 2 threads.
 fn cases() -> Vec<(&'static str, String, u64, usize, u64)> {
     vec![
         ("dam_break", DAM_BREAK.to_string(), 300, 1440, 8658976431740396889),
         ("dam_break", DAM_BREAK.to_string(), 2000, 1440, 7519209500601861475),
         ("obstacles", obstacles(SPACING), 300, 1170, 17070308565664678599),
         ("obstacles", obstacles(SPACING), 2000, 1170, 8607507209929539628),
-        ("pbf dam_break", pbf(DAM_BREAK), 300, 1440, 2346252762097448404),
     ]
 }
 
