@@ -200,8 +200,23 @@ struct Lanes {
     d2: f32x4,
 }
 
+/// The offsets `p − q` of up to four cell-ordered points, rounded to f32, `away` for the
+/// point `i` itself and for the lanes past the points: a row's last, partial block of the
+/// scan (and every block off x86-64).
+#[inline(always)]
+fn offsets_scalar(pts: &[[f64; 2]], ids: &[u32], q: [f64; 2], i: u32, away: f32) -> (f32x4, f32x4) {
+    let (mut ox, mut oy) = ([away; LANES], [away; LANES]);
+    for (l, (p, &id)) in pts.iter().zip(ids).take(LANES).enumerate() {
+        if id != i {
+            ox[l] = (p[0] - q[0]) as f32;
+            oy[l] = (p[1] - q[1]) as f32;
+        }
+    }
+    (f32x4::from(ox), f32x4::from(oy))
+}
+
 /// The offsets `p − q` of four cell-ordered points, rounded to f32, `away` for the point `i`
-/// itself: the scan's lanes (as the scalar tail of [`features_with`] computes them).
+/// itself: the scan's lanes, bit for bit those of [`offsets_scalar`].
 #[inline(always)]
 fn offsets(pts: &[[f64; 2]], ids: &[u32], q: [f64; 2], i: u32, away: f32) -> (f32x4, f32x4) {
     assert!(pts.len() == LANES && ids.len() == LANES);
@@ -239,16 +254,7 @@ fn offsets(pts: &[[f64; 2]], ids: &[u32], q: [f64; 2], i: u32, away: f32) -> (f3
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    {
-        let (mut ox, mut oy) = ([away; LANES], [away; LANES]);
-        for l in 0..LANES {
-            if ids[l] != i {
-                ox[l] = (pts[l][0] - q[0]) as f32;
-                oy[l] = (pts[l][1] - q[1]) as f32;
-            }
-        }
-        (f32x4::from(ox), f32x4::from(oy))
-    }
+    offsets_scalar(pts, ids, q, i, away)
 }
 
 /// The largest lane.
@@ -310,15 +316,7 @@ pub(crate) fn features_with(
                             away,
                         )
                     } else {
-                        let (mut ox, mut oy) = ([away; LANES], [away; LANES]);
-                        for l in 0..s1 - c {
-                            if index.order[c + l] as usize != i {
-                                let p = index.sorted[c + l];
-                                ox[l] = (p[0] - q[0]) as f32;
-                                oy[l] = (p[1] - q[1]) as f32;
-                            }
-                        }
-                        (f32x4::from(ox), f32x4::from(oy))
+                        offsets_scalar(&index.sorted[c..s1], &index.order[c..s1], q, i as u32, away)
                     };
                     lanes.push(Lanes {
                         ox,
@@ -420,6 +418,26 @@ pub(crate) fn features_with(
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn a_full_blocks_offsets_are_the_scalar_ones_bit_for_bit() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        for trial in 0..2000 {
+            let pts: Vec<[f64; 2]> = (0..LANES)
+                .map(|_| [rng.random_range(-3.0..3.0), rng.random_range(-1e3..1e3)])
+                .collect();
+            let ids: Vec<u32> = (0..LANES as u32).map(|l| l + 10 * (trial % 3)).collect();
+            let q = [rng.random_range(-3.0..3.0), rng.random_range(-1e3..1e3)];
+            let i = 10 * (trial % 3) + (trial % 5); // a lane's own id, or (4) none
+            let (ax, ay) = offsets(&pts, &ids, q, i, 9.5);
+            let (bx, by) = offsets_scalar(&pts, &ids, q, i, 9.5);
+            let bits = |v: f32x4| v.to_array().map(f32::to_bits);
+            assert_eq!((bits(ax), bits(ay)), (bits(bx), bits(by)), "trial {trial}");
+        }
+        // A partial block: the lanes past the points hold `away`.
+        let (x, _) = offsets_scalar(&[[1.0, 2.0]], &[3], [0.5, 0.0], 0, 9.5);
+        assert_eq!(x.to_array(), [0.5, 9.5, 9.5, 9.5]);
+    }
 
     fn lattice(nx: usize, ny: usize, d: f64, o: [f64; 2]) -> Vec<[f64; 2]> {
         (0..ny)
