@@ -9,12 +9,13 @@
 //!    (no sound speed: the constraint solve replaces the stiff equation of state);
 //! 2. the mouse drag blends velocities (as in WCSPH), gravity is added, positions predicted
 //!    `x* = x + v dt`;
-//! 3. one sort and neighbor search at `x*` (the WCSPH pass of `sph`): the particles in
-//!    cell order, the boundary-sample lists (`r < h`) and the fluid lists for XSPH; the
-//!    iterations' fluid sums scan the candidates of each particle's 5 × 5 cells at `x*`
-//!    instead, contiguous slots four at a time in SIMD registers (the kernel is zero past
-//!    `h`, so the extra candidates add nothing; measured 14 % less time per frame at 1.4k
-//!    particles than the list loops);
+//! 3. one sort at `x*` into cell order and one setup pass: each particle's candidate slots
+//!    (the rows of its 5 × 5 cells at `x*`) and its boundary-sample list (`r < h`). Every
+//!    fluid sum of the substep (the iterations', XSPH's) scans those candidates, contiguous
+//!    slots four at a time in SIMD registers (the kernel is zero past `h`, so the extra
+//!    candidates add nothing; measured 14 % less time per frame at 1.4k particles than
+//!    loops over `r < h` lists). WCSPH's densities pass (fluid lists, equation of state) is
+//!    not run;
 //! 4. Jacobi iterations of the density constraint `C_i = ρ_i/ρ0 − 1`, unilateral (only
 //!    `C_i > 0` acts: a free surface is not pulled together, so no tensile clumping and no
 //!    `s_corr` term is needed): `λ_i = −C_i / (Σ_k |∇_k C_i|² + ε)` and
@@ -28,8 +29,9 @@
 //!    `MIN_ITERATIONS`, at most `MAX_ITERATIONS`); the stopping density pass is also the
 //!    step's density;
 //! 5. velocity from the positions, `v = (x − x_old)/dt` (computed as `v* + (x − x*)/dt`),
-//!    XSPH viscosity `v_i += c Σ_j (2m/(ρ_i + ρ_j)) (v_j − v_i) W_ij`, and the safety
-//!    projection out of walls and obstacles of `sph`.
+//!    XSPH viscosity `v_i += c Σ_j (2m/(ρ_i + ρ_j)) (v_j − v_i) W_ij` (whose loop also
+//!    counts the state's neighbors within `h`, at the positions the iterations left), and the
+//!    safety projection out of walls and obstacles of `sph`.
 //!
 //! The state fields keep the WCSPH meaning. `ρ` is the SPH summation density at the end of
 //! the iterations (same kernel, normalisation and boundary share as WCSPH). `p` is the
