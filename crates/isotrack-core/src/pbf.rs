@@ -129,6 +129,8 @@ impl Chebyshev {
     fn new(st: &PbfSettings) -> Chebyshev {
         Chebyshev {
             rho2: st.chebyshev_rho * st.chebyshev_rho,
+            // At least one plain correction: the first accelerated one needs the iterate
+            // before it, which the first correction of a substep writes.
             delay: st.chebyshev_delay.max(1),
             omega: 1.0,
         }
@@ -399,6 +401,9 @@ impl Simulation {
             .zip(pbf.lam_sum.par_chunks_mut(CHUNK))
             .enumerate()
             .for_each(|(ci, ((((lists, xs), rg), (a, b)), l))| {
+                // The fluid lists are WCSPH's; none are built here, so none linger.
+                lists.fstart.clear();
+                lists.fluid.clear();
                 lists.bstart.clear();
                 lists.bnd.clear();
                 for k in 0..xs.len() {
@@ -638,7 +643,9 @@ fn xsph_sums(
         dy += f * (load(&pbf.vy, k) - vi1);
         n += t.cmp_gt(f32x4::ZERO).move_mask().count_ones();
     });
-    ([lane_sum(dx), lane_sum(dy)], n - 1)
+    // The particle's own slot is a candidate at r = 0 (`saturating_sub`: a non-finite
+    // position counts nothing, and the step then reports it).
+    ([lane_sum(dx), lane_sum(dy)], n.saturating_sub(1))
 }
 
 #[cfg(test)]

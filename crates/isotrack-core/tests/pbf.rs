@@ -45,7 +45,8 @@ fn slope(pts: &[(f64, f64)]) -> f64 {
 /// A pool released at rest must stay at rest (issue 16's acceptance): after 5 s its mean
 /// speed is at most 0.5 % of `√(gH)`, no particle has risen more than 1.5 d above the still
 /// surface at any time, the mean density is within 1 % of ρ0, and the pressure written to
-/// the state is hydrostatic (dp/dz within 6 % of ρ0 g, as asserted for WCSPH).
+/// the state is hydrostatic (dp/dz within 10 % of ρ0 g; see below). Returns the constraint
+/// iterations per substep.
 fn pool_stays_at_rest(spacing: f64) -> f64 {
     let (depth, width, g) = (0.3, 0.6, 9.81);
     let scene = Scene::parse(&tank(spacing, depth), None).unwrap();
