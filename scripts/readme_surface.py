@@ -66,14 +66,31 @@ def section(src: Path, cmd: str) -> str:
                if dm < dc else
                f"**Learning does not beat the constant: the model's isolines are {dm:.3f} d from the truth, "
                f"the best constant's {dc:.3f} d")
-    # The issue's accuracy targets, each checked at every spacing on the seeds' mean.
-    worst_d = max(np.mean(per_seed("mean_dist_mean_d", sp)) for sp in sps)
-    worst_iou = min(np.mean(per_seed("iou_mean", sp)) for sp in sps)
-    worst_gain = min(mean("constant", "mean_dist_mean_d", sp) / np.mean(per_seed("mean_dist_mean_d", sp))
-                     for sp in sps)
-    checks = [(f"isoline distance ≤ 0.10 d at every spacing (worst {worst_d:.3f} d)", worst_d <= 0.10),
-              (f"IoU ≥ 0.98 at every spacing (worst {worst_iou:.3f})", worst_iou >= 0.98),
-              (f"≥ 2x closer than the best constant (worst {worst_gain:.1f}x)", worst_gain >= 2),
+    # The issue's accuracy targets, each checked on every test scene at every spacing (the
+    # seeds' mean of each).
+    cases = sorted({(r["spacing"], r["scene"]) for r in rows})
+
+    def case(model, metric, sp, sc):
+        return float(np.mean([r[metric] for r in rows if (r["spacing"], r["scene"]) == (sp, sc)
+                              and (r["model"] == model or model == "surface" and r["model"].startswith("surface#"))]))
+
+    def worst(metric, pick):
+        v = {c: case("surface", metric, *c) for c in cases}
+        c = pick(v, key=v.get)
+        return v[c], f"{c[1]} at {c[0]:g} m"
+
+    (worst_d, at_d), (worst_iou, at_iou) = worst("mean_dist_mean_d", max), worst("iou_mean", min)
+    gains = {c: case("constant", "mean_dist_mean_d", *c) / case("surface", "mean_dist_mean_d", *c) for c in cases}
+    at_gain = min(gains, key=gains.get)
+    worst_gain = gains[at_gain]
+    n_ok_d = sum(case("surface", "mean_dist_mean_d", *c) <= 0.10 for c in cases)
+    n_ok_iou = sum(case("surface", "iou_mean", *c) >= 0.98 for c in cases)
+    checks = [(f"isoline distance ≤ 0.10 d on every scene at every spacing ({n_ok_d} of {len(cases)}; worst "
+               f"{worst_d:.3f} d, {at_d})", worst_d <= 0.10),
+              (f"IoU ≥ 0.98 on every scene at every spacing ({n_ok_iou} of {len(cases)}; worst {worst_iou:.3f}, "
+               f"{at_iou})", worst_iou >= 0.98),
+              (f"≥ 2x closer than the best constant on every scene (worst {worst_gain:.1f}x, {at_gain[1]} at "
+               f"{at_gain[0]:g} m)", worst_gain >= 2),
               (f"validation R² ≥ 0.9 ({min(r2):.3f})", min(r2) >= 0.9)]
     met = [c for c, ok in checks if ok]
     missed = [c for c, ok in checks if not ok]
@@ -85,7 +102,7 @@ def section(src: Path, cmd: str) -> str:
     other = s.get("other_solver_rows") or []
     if other:
         solver, sp = other[0]["solver"], other[0]["spacing"]
-        om = np.mean([r["mean_dist_mean_d"] for r in other if r["model"].startswith("surface#")])
+        om = np.mean([r["mean_dist_mean_d"] for r in other if r["model"].split("#")[0] == "surface"])
         oc = np.mean([r["mean_dist_mean_d"] for r in other if r["model"] == "constant"])
         L += [f"On {solver.upper()} frames (the viewer's solver) at d = {sp:g} m the same WCSPH-trained model's "
               f"isolines are {om:.3f} d from the truth (WCSPH frames: {np.mean(per_seed('mean_dist_mean_d', sp)):.3f} "

@@ -101,12 +101,19 @@ def test_a_surface_model_draws_with_the_splat_and_a_paper_model_is_refused_there
     out = tr.frame(frame, phi=False, truth=False)
     # Particles with a full fluid neighbourhood (20 at h = 2.8 d, less a margin of 2) and none
     # but full ones within 1.5 d skip the features and the model: they carry the clip. The
-    # others get the model's -1.
+    # others get the model's -1, and the depth cap (a signed distance is 1-Lipschitz) lifts a
+    # deep particle within 1.5 d of an asked one to -1 - r / d where that is above the splat's
+    # gate (-2 d; a deeper value draws only its core).
     full = np.asarray(frame.neighbors) >= 18
-    deep = ~_core.asked_particles(frame.positions.astype(np.float64), np.asarray(frame.neighbors, np.int32),
-                                  frame.params.d, frame.params.h)
+    x = frame.positions.astype(np.float64)
+    deep = ~_core.asked_particles(x, np.asarray(frame.neighbors, np.int32), frame.params.d, frame.params.h)
     assert 0 < deep.sum() < full.sum() and not (deep & ~full).any()
-    np.testing.assert_array_equal(out.phi_hat, np.where(deep, -_core.SURFACE_CLIP, -1.0))
+    r = np.sqrt(((x[deep, None, :] - x[None, ~deep, :]) ** 2).sum(-1)).min(1) / frame.params.d
+    lifted = np.where(-1.0 - r >= -2.0, -1.0 - r, -_core.SURFACE_CLIP)
+    assert (r <= 1.0).any() and (r > 1.0).any()
+    expected = np.full(len(x), -1.0)
+    expected[deep] = lifted
+    np.testing.assert_allclose(out.phi_hat, expected, rtol=0, atol=1e-12)
     same = tr.frame(frame, phi=False, truth=False, phi_hat=out.phi_hat, offset_c=0.0).learned
     assert len(out.learned) == len(same) > 0
     with pytest.raises(ValueError, match="splat reconstruction, not centroid"):
@@ -215,10 +222,14 @@ def test_the_readme_section_states_the_summary_it_is_given(tmp_path):
     assert "| 0.014 | 0.225 [0.150–0.300] | 0.600 | 0.075 |" in text
     assert "2-64-32-1" in text and "7 epochs" in text and "2.7x closer than the best constant" in text
     assert "0.925 [0.900–0.950]" in text and "3.0x short" in text
-    # worst spacing 0.225 d, IoU 0.965, 2.7x, R² 0.900
-    assert "Missed: isoline distance ≤ 0.10 d at every spacing (worst 0.225 d); IoU ≥ 0.98 at every " \
-           "spacing (worst 0.965)." in text
-    assert "met: ≥ 2x closer than the best constant (worst 2.7x); validation R² ≥ 0.9 (0.900)" in text
+    # The targets on every scene at every spacing: worst scene b (0.30 d), IoU 0.965, 2.7x, R² 0.900.
+    assert "Missed: isoline distance ≤ 0.10 d on every scene at every spacing (0 of 4; worst 0.300 d, b at " \
+           "0.014 m); IoU ≥ 0.98 on every scene at every spacing (0 of 4; worst 0.965, a at 0.014 m)." in text
+    assert ("met: ≥ 2x closer than the best constant on every scene (worst 2.7x, a at 0.014 m); "
+            "validation R² ≥ 0.9 (0.900)") in text
+    rows[2]["mean_dist_mean_d"] = rows[3]["mean_dist_mean_d"] = 0.09  # scene a at 0.014 m within 0.10 d
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    assert "(1 of 4; worst 0.300 d, b at 0.014 m)" in mod.section(tmp_path, "CMD")
 
 
 def test_the_band_draws_the_whole_fields_isolines_where_a_splash_pulls_rows_apart():

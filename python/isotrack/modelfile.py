@@ -205,7 +205,7 @@ def load_model_file(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray]
 
 
 def set_offset(path: str | os.PathLike[str], c: float) -> None:
-    """Rewrite ``path`` with ``offset_c = c`` (metres), atomically; everything else kept."""
+    """Rewrite ``path`` with ``offset_c = c`` (in the target's units), atomically; everything else kept."""
     tensors, meta = load_model_file(path)
     save_model(
         path,

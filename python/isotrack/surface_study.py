@@ -99,9 +99,11 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
             # Every seed at the same budget (the spread is then the seeds', not the budgets').
             train("proposed", data, path, epochs=epochs_of(P), lr=LR, device=device, progress=progress,
                   resume=True, seed=seed, max_samples=P.max_samples)
-            pred = model_predictor(MODEL, path)
-            set_offset(path, fit_offset(train_runs, pred.predict, d, P.offset_frames, target=pred.target,
-                                        grid=P.offset_grid))
+        # The offset belongs to the pipeline as much as to the model (the tracker's depth cap
+        # moved it), so it is fitted on every run, a trained model's included.
+        pred = model_predictor(MODEL, path)
+        set_offset(path, fit_offset(train_runs, pred.predict, d, P.offset_frames, target=pred.target,
+                                    grid=P.offset_grid))
         models[seed] = path
     const, exact = fit_baselines(train_runs, d, P.offset_frames, target="surface_distance", grid=P.offset_grid)
     rows = []

@@ -76,7 +76,9 @@ def read_frame(f, k: int) -> Frame:
 @dataclass
 class TrackedFrame:
     """What `Tracker.frame` ran: isolines are lists of (K, 2) polylines in metres; fields
-    are (ny, nx) on `Tracker.grid`; `times` holds seconds per stage."""
+    are (ny, nx) on `Tracker.grid`; `times` holds seconds per stage. `phi_hat` is what was
+    drawn, without the offset: the given values, or the model's (for a surface model, the deep
+    particles' clip and the depth cap applied, design.md §12)."""
 
     phi: np.ndarray | None = None
     truth: list[np.ndarray] | None = None

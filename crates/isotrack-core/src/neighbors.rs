@@ -145,6 +145,31 @@ impl CellGrid {
         }
         r
     }
+
+    /// The slot ranges of the cells overlapping the square `[x − r, x + r] × [y − r, y + r]`,
+    /// row by row: every point within `r` of `(x, y)`, scanning only the cells a disc of
+    /// radius `r` can reach (`r` at most two cells). A disc smaller than a cell overlaps about
+    /// 2.3 × 2.3 of the 3 × 3 cells around its own.
+    #[inline(always)]
+    pub fn ranges_box(&self, x: f64, y: f64, r: f64) -> NeighborRanges {
+        debug_assert!(r <= 2.0 * self.cell);
+        // Widened by a hair so a point on the box's edge, where `x − r` rounded up, stays in.
+        let r = r * (1.0 + 1e-9);
+        let (x0, y0) = self.cell_xy(x - r, y - r);
+        let (x1, y1) = self.cell_xy(x + r, y + r);
+        let mut out = NeighborRanges {
+            ranges: [(0, 0); 5],
+            len: 0,
+        };
+        for row in y0..=y1.min(y0 + 4) {
+            out.ranges[out.len] = (
+                self.cell_start[row * self.nx + x0],
+                self.cell_start[row * self.nx + x1 + 1],
+            );
+            out.len += 1;
+        }
+        out
+    }
 }
 
 /// Up to five slot ranges `[a, b)` (one per cell row) returned by
@@ -275,12 +300,37 @@ impl PointIndex {
         self.for_each_in_cells(q, radius, self.reach, f)
     }
 
+    /// The largest query radius the index's cells allow (metres).
+    pub fn max_radius(&self) -> f64 {
+        self.reach as f64 * self.grid.cell
+    }
+
     /// The cells a query of `radius` needs to scan around its own (`radius ≤ cells · cell`):
     /// fewer than the index's reach for a query smaller than the index's radius.
     pub fn cells_for(&self, radius: f64) -> usize {
         (1..=self.reach)
             .find(|&k| radius <= k as f64 * self.grid.cell)
             .unwrap_or_else(|| panic!("radius {radius} is beyond this index's cells"))
+    }
+
+    /// As [`PointIndex::for_each_within`] (the same points, in the order of their slots),
+    /// scanning only the cells the query's disc overlaps ([`CellGrid::ranges_box`]).
+    #[inline]
+    pub fn for_each_in_box(&self, q: [f64; 2], radius: f64, mut f: impl FnMut(usize, f64)) {
+        assert!(
+            radius <= self.max_radius(),
+            "radius {radius} is beyond this index's cells"
+        );
+        let r2 = radius * radius;
+        for s in self.grid.ranges_box(q[0], q[1], radius).iter() {
+            let p = self.sorted[s as usize];
+            let dx = p[0] - q[0];
+            let dy = p[1] - q[1];
+            let d2 = dx * dx + dy * dy;
+            if d2 < r2 {
+                f(self.order[s as usize] as usize, d2);
+            }
+        }
     }
 
     /// As [`PointIndex::for_each_within`], scanning `cells` cells around the query's (at
@@ -332,6 +382,39 @@ mod tests {
             .collect();
         v.sort();
         v
+    }
+
+    #[test]
+    fn a_box_query_finds_every_point_of_its_disc_and_scans_fewer_cells() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        let pts: Vec<[f64; 2]> = (0..3000)
+            .map(|_| [rng.random_range(0.0..2.0), rng.random_range(0.0..1.0)])
+            .collect();
+        for (radius, reach, r) in [
+            (0.05, 2, 0.03),
+            (0.05, 2, 0.05),
+            (0.05, 1, 0.05),
+            (0.05, 1, 0.013),
+            (0.05, 2, 0.013),
+        ] {
+            let idx = PointIndex::with_reach(&pts, radius, reach);
+            let (mut scanned, mut full) = (0, 0);
+            // Queries at the points (some on cell edges by construction below) and off the grid.
+            let mut qs: Vec<[f64; 2]> = pts.iter().step_by(7).copied().collect();
+            qs.extend([[-0.5, 0.3], [2.4, 1.2], [idx.grid.origin[0] + 3.0 * idx.grid.cell, 0.5]]);
+            for q in qs {
+                let mut got = Vec::new();
+                idx.for_each_in_box(q, r, |i, _| got.push(i));
+                got.sort();
+                assert_eq!(got, brute(&pts, q, r), "q {q:?}, r {r}");
+                scanned += idx.grid.ranges_box(q[0], q[1], r).iter().count();
+                full += idx.grid.ranges_within(q[0], q[1], idx.cells_for(r)).iter().count();
+            }
+            assert!(scanned <= full, "{scanned} > {full}");
+            if r < idx.grid.cell {
+                assert!((scanned as f64) < 0.8 * full as f64, "{scanned} of {full} at r {r}");
+            }
+        }
     }
 
     #[test]

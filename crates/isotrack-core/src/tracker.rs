@@ -57,7 +57,6 @@ fn partial_particles(neighbors: &[i32], d: f64, h: f64) -> Vec<u32> {
 /// The `partial` particles and those within `reach` of one, on an index holding their
 /// neighbourhoods (cells of at least `reach / 2`).
 fn asked_near(index: &PointIndex, pos: &[[f64; 2]], partial: &[u32], reach: f64) -> Vec<bool> {
-    let scan = index.cells_for(reach);
     // The searches in parallel, the marks (a set: any order gives the same) after them.
     let found: Vec<Vec<u32>> = partial
         .par_chunks(ASK_CHUNK)
@@ -65,7 +64,7 @@ fn asked_near(index: &PointIndex, pos: &[[f64; 2]], partial: &[u32], reach: f64)
             let mut found = Vec::with_capacity(8 * cs.len());
             for &c in cs {
                 found.push(c);
-                index.for_each_in_cells(pos[c as usize], reach, scan, |j, _| found.push(j as u32));
+                index.for_each_in_box(pos[c as usize], reach, |j, _| found.push(j as u32));
             }
             found
         })
@@ -94,6 +93,18 @@ pub fn asked_features(
     pressure: &[f32],
     fp: FeatureParams,
 ) -> Result<(Vec<u32>, Vec<f32>)> {
+    asked_features_indexed(pos, neighbors, density, pressure, fp).map(|(_, which, x)| (which, x))
+}
+
+/// [`asked_features`] and the index they were computed with, which holds every particle
+/// within `1.6 h` of an asked one (the features' reach).
+fn asked_features_indexed(
+    pos: &[[f64; 2]],
+    neighbors: &[i32],
+    density: &[f32],
+    pressure: &[f32],
+    fp: FeatureParams,
+) -> Result<(PointIndex, Vec<u32>, Vec<f32>)> {
     check_positions(pos)?;
     check_neighbors(pos.len(), neighbors, fp.d, fp.h)?;
     let partial = partial_particles(neighbors, fp.d, fp.h);
@@ -112,7 +123,76 @@ pub fn asked_features(
     };
     check_inputs(pos.len(), density, pressure, fp, Some(&which))?;
     let x = features_with(&index, pos, density, pressure, fp, Some(&which));
-    Ok((which, x))
+    Ok((index, which, x))
+}
+
+/// The reach of [`cap_depths`], in units of `d`. Measured with session 15's built-in model (dam break at
+/// d = 0.014 and 0.028 m, every 8th of the first 120 frames, isoline distance from the truth):
+/// 1.1 d 0.101 / 0.092 d, 1.5 d 0.099 / 0.090, 2 d 0.099 / 0.090 with the deep particles left
+/// uncapped; 0.098 / 0.088 at 1.5 d capping them too; no cap 0.105 / 0.100 (design.md §12).
+pub const CAP_REACH: f64 = 1.5;
+
+/// Particles per parallel chunk of [`cap_depths`].
+const CAP_CHUNK: usize = 512;
+
+/// The predicted surface distances (units of `d`, negative inside) made consistent with the
+/// asked particles' own: every particle `i` within `CAP_REACH · d` of an asked particle `j`
+/// gets `s_i ← max(s_i, s_j − |x_i − x_j| / d)`, one pass, with the values before it (so any
+/// order and thread count give the same bits). A signed distance is 1-Lipschitz, so the exact
+/// target passes unchanged; a disc predicted too deep, which would bulge out of the union its
+/// neighbours' discs draw, shrinks to what they allow. (The union of discs shows a disc too
+/// large and hides one too small, and the model's errors are largest 0.5–2.5 d deep, design.md
+/// §12.) Bounds below `floor` are not applied, and asked particles below it bound nobody: with
+/// `floor` the splat's gate (`−GATE` less the offset), such a value draws only its core, inside
+/// the fluid, whatever it is (a third of the work at 100k particles). `index` holds every
+/// particle within `radius` of an asked one when its cells allow such a query; otherwise an
+/// index of their own is built.
+fn cap_depths(index: &PointIndex, pos: &[[f64; 2]], asked: &[u32], s: &mut [f64], d: f64, floor: f64) {
+    let radius = CAP_REACH * d;
+    let own;
+    let index = if radius <= index.max_radius() {
+        index
+    } else {
+        own = PointIndex::around(pos, radius, 1, asked);
+        &own
+    };
+    let (r2, dd) = (radius * radius, d * d);
+    // The values in the index's slot order, so a query reads them where it reads the positions.
+    let before: Vec<f64> = index.order.iter().map(|&i| s[i as usize]).collect();
+    let bounds: Vec<Vec<(u32, f64)>> = asked
+        .par_chunks(CAP_CHUNK)
+        .map(|js| {
+            let mut out = Vec::with_capacity(4 * js.len());
+            for &j in js {
+                let (q, sj) = (pos[j as usize], s[j as usize]);
+                if sj < floor {
+                    continue;
+                }
+                for (a, b) in index.grid.ranges_box(q[0], q[1], radius).iter_ranges() {
+                    for slot in a as usize..b as usize {
+                        let (v, p) = (before[slot], index.sorted[slot]);
+                        let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+                        let d2 = dx * dx + dy * dy;
+                        let t = sj - v;
+                        // A superset of the exact test below (`√d2 / d < t`, with a margin for
+                        // rounding), one branch per candidate and rarely taken: which
+                        // neighbours lie deeper than `sj` is unpredictable.
+                        if (d2 < r2) & (t > 0.0) & (t * t * dd * (1.0 + 1e-6) > d2) {
+                            let bound = sj - d2.sqrt() / d;
+                            if bound > v && bound >= floor {
+                                out.push((index.order[slot], bound));
+                            }
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    for &(i, b) in bounds.iter().flatten() {
+        let v = &mut s[i as usize];
+        *v = v.max(b);
+    }
 }
 
 /// One neighbour count per particle, and a spacing and support that are positive lengths.
@@ -202,11 +282,20 @@ pub struct TrackedFrame {
     pub phi: Option<Vec<f64>>,
     pub truth_field: Option<Vec<f64>>,
     pub truth: Option<Vec<Polyline>>,
-    /// φ̂ without the offset_c (the model's f32 output widened, or the given values).
+    /// φ̂ without the offset_c: the given values, or the model's f32 output widened (for a
+    /// surface model, the deep particles' clip and [`cap_depths`] applied).
     pub phi_hat: Option<Vec<f64>>,
     pub learned_field: Option<Vec<f64>>,
     pub learned: Option<Vec<Polyline>>,
     pub times: StageTimes,
+}
+
+/// The particles a surface model was asked about, the index their features came from and the
+/// spacing (m).
+struct Asked {
+    which: Vec<u32>,
+    index: PointIndex,
+    d: f64,
 }
 
 /// The per-frame pipeline with its settings and optional model.
@@ -272,15 +361,16 @@ impl Tracker {
 
     /// The model's inputs for a frame, row-major `(n, k)` in its feature order, and the
     /// particles they are of: for a model of the surface distance, those it is asked about
-    /// ([`asked_features`]); for other models every particle (`None`).
-    fn model_inputs(&self, m: &Model, p: &FrameParticles, pos: &[[f64; 2]]) -> Result<(Option<Vec<u32>>, Vec<f32>)> {
+    /// ([`asked_features`], with the features' index); for other models every particle
+    /// (`None`).
+    fn model_inputs(&self, m: &Model, p: &FrameParticles, pos: &[[f64; 2]]) -> Result<(Option<Asked>, Vec<f32>)> {
         if m.feature_set != "invariant" {
             return Ok((None, frame_features(p, &m.features)?));
         }
         let fp = self.settings.features.expect("checked in new");
         let (which, all) = if m.target == "surface_distance" {
-            let (w, x) = asked_features(pos, p.neighbors, p.density, p.pressure, fp)?;
-            (Some(w), x)
+            let (index, which, x) = asked_features_indexed(pos, p.neighbors, p.density, p.pressure, fp)?;
+            (Some(Asked { which, index, d: fp.d }), x)
         } else {
             (None, invariant_features(pos, p.density, p.pressure, fp)?)
         };
@@ -369,14 +459,16 @@ impl Tracker {
                     let (which, x) = self.model_inputs(m, p, &pos)?;
                     out.times.features = t.elapsed().as_secs_f64();
                     let t = Instant::now();
-                    let mut y = vec![0.0f32; which.as_ref().map_or(n, Vec::len)];
+                    let mut y = vec![0.0f32; which.as_ref().map_or(n, |a| a.which.len())];
                     m.predict_into(&x, &mut y)?;
                     let phi_hat = match &which {
-                        Some(w) => {
+                        Some(a) => {
                             let mut all = vec![-S_CLIP; n];
-                            for (&i, v) in w.iter().zip(&y) {
+                            for (&i, v) in a.which.iter().zip(&y) {
                                 all[i as usize] = *v as f64;
                             }
+                            let floor = splat.map_or(f64::NEG_INFINITY, |st| -st.gate / st.unit - m.offset_c);
+                            cap_depths(&a.index, &pos, &a.which, &mut all, a.d, floor);
                             all
                         }
                         None => y.iter().map(|&v| v as f64).collect(),
@@ -774,6 +866,71 @@ mod tests {
             bad[which[0] as usize] = f32::NAN;
             let e = asked_features(&pos, &nb, &bad, &p, fp).unwrap_err().to_string();
             assert!(e.contains(&format!("particle {}", which[0])), "{e}");
+        }
+    }
+
+    /// `cap_depths` by brute force: every pair, the values before the pass.
+    fn cap_by_pairs(pos: &[[f64; 2]], asked: &[u32], s: &[f64], d: f64, floor: f64) -> Vec<f64> {
+        let mut out = s.to_vec();
+        for &j in asked {
+            let q = pos[j as usize];
+            for (i, p) in pos.iter().enumerate() {
+                let d2 = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
+                let b = s[j as usize] - d2.sqrt() / d;
+                if d2 < (CAP_REACH * d).powi(2) && b >= floor {
+                    out[i] = out[i].max(b);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_depth_cap_keeps_a_signed_distance_and_shrinks_a_disc_too_deep() {
+        let d = 0.02;
+        for (h, seed) in [(2.8 * d, 6), (0.9 * d, 7)] {
+            // h = 0.9 d: the features' cells are too small for the cap's reach (its own index).
+            let (pos, nb) = splash(d, 2.8 * d, seed);
+            let n = pos.len();
+            let fp = FeatureParams {
+                d,
+                h,
+                rho0: 1000.0,
+                k: 2000.0,
+            };
+            let nb = if h < d { vec![-3; n] } else { nb };
+            let (index, which, _) = asked_features_indexed(&pos, &nb, &vec![1000.0; n], &vec![0.0; n], fp).unwrap();
+            assert!(which.len() > 50, "{} asked", which.len());
+            // The exact target (a signed distance, clipped) passes unchanged.
+            let exact: Vec<f64> = crate::surface::surface_distance(&pos, 0.5 * d, 2.0 * d, 0.25 * d, S_CLIP * d)
+                .unwrap()
+                .iter()
+                .map(|v| v / d)
+                .collect();
+            let mut capped = exact.clone();
+            cap_depths(&index, &pos, &which, &mut capped, d, f64::NEG_INFINITY);
+            let moved = exact.iter().zip(&capped).map(|(a, b)| b - a).fold(0.0, f64::max);
+            assert!(moved < 1e-9, "the exact target moved by {moved} d at h = {h}");
+            // One asked particle predicted 2 d too deep is pulled back to within its
+            // neighbours' bound; the others move as the pairwise rule says, bit for bit.
+            let mut noisy = exact.clone();
+            let k = which[which.len() / 2] as usize;
+            noisy[k] -= 2.0;
+            for (i, v) in noisy.iter_mut().enumerate() {
+                *v += 0.05 * ((i * 7919 % 13) as f64 / 13.0 - 0.5);
+            }
+            let expected = cap_by_pairs(&pos, &which, &noisy, d, f64::NEG_INFINITY);
+            let mut got = noisy.clone();
+            cap_depths(&index, &pos, &which, &mut got, d, f64::NEG_INFINITY);
+            assert_eq!(got, expected, "h = {h}");
+            // With a floor: no bound below it is applied.
+            let floored = cap_by_pairs(&pos, &which, &noisy, d, -2.0);
+            assert_ne!(floored, expected, "h = {h}");
+            let mut got_floored = noisy.clone();
+            cap_depths(&index, &pos, &which, &mut got_floored, d, -2.0);
+            assert_eq!(got_floored, floored, "h = {h}");
+            assert!(got[k] > noisy[k] + 1.0, "{} → {}", noisy[k], got[k]);
+            assert!(got.iter().zip(&noisy).any(|(a, b)| a != b && (a - b).abs() < 0.1));
         }
     }
 
