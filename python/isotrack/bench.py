@@ -12,7 +12,9 @@ the ground-truth vs the learned isolines); ``narrowband`` (full grid vs narrow b
 learned φ̂, neighbor count, density: band size, time, isoline Hausdorff distance);
 ``model_load`` (file → first prediction: proposed native vs LSTM in torch vs ONNX Runtime);
 ``solver`` (WCSPH and PBF side by side, up to SOLVER_MAX particles: particle-steps/s, steps
-per displayed frame, simulated seconds per wall-clock second).
+per displayed frame, simulated seconds per wall-clock second); ``surface`` (the learned
+surface through the tracker, with the shipped model ``isotrack.DEFAULT_MODEL``, against the
+Zhu–Bridson full grid and narrow band).
 
 Times are medians over ``--repeats`` samples; a sample repeats a call until it lasts a few
 milliseconds. Without ``--model`` a proposed model is fitted for a few seconds on the
@@ -584,35 +586,6 @@ def bench_narrowband(model_path: Path, sizes, repeats: int) -> list[dict]:
     return rows
 
 
-def fit_quick_surface_model(path: Path, steps: int = 1500, frames: int = 60, seed: int = 0) -> Path:
-    """Fit a proposed-arch model of the surface distance (the invariant features → s_i / d)
-    for a few seconds on the ``train`` scene (default physics), as :func:`fit_quick_model`."""
-
-    import isotrack
-
-    from . import Simulation, _core
-    from .modelfile import save_model
-    from .models import model_tensors
-
-    sim = Simulation.from_scene("train", seed=seed)
-    p = sim.params
-    X, y = [], []
-    for _ in range(frames):
-        X.append(isotrack.neighborhood_features(sim.positions, sim.density, sim.pressure, p))
-        pos = sim.positions.astype(np.float64)
-        y.append(_core.surface_distance(pos, p.radius, p.r_zb, 0.25 * p.d, _core.SURFACE_CLIP * p.d) / p.d)
-        sim.step_frame()
-    model, mean, std, tm, ts = _quick_fit(np.concatenate(X), np.concatenate(y), steps, seed)
-    k = len(mean)
-    return save_model(
-        path, "proposed", model_tensors(model), layers=[k, 64, 32, 1], activation="leaky_relu",
-        negative_slope=0.01, features=list(isotrack.INVARIANT_FEATURES), feature_mean=mean, feature_std=std,
-        target_mean=tm, target_std=ts, offset_c=0.0,
-        training={"source": "isotrack bench quick fit", "steps": steps, "frames": frames},
-        target="surface_distance", feature_set="invariant", units="d",
-    )
-
-
 def bench_surface(model_path: Path, sizes, repeats: int) -> list[dict]:
     """The learned surface's isolines of a frame through the tracker (invariant features of
     the particles without a full neighbourhood + inference + the splat and marching squares
@@ -742,8 +715,12 @@ def run_bench(sizes=DEFAULT_SIZES, repeats: int = 5, quick: bool = False, model=
                 res["model"] = str(model)
             model = Path(model)
             onnx_path = ex.submit(export_onnx, model, tmp / "proposed.onnx").result()
-            surface_model = ex.submit(fit_quick_surface_model, tmp / "surface.safetensors",
-                                      steps=100 if quick else 1500, frames=5 if quick else 60).result()
+        # The learned surface is timed with the model the product ships (its cost and its
+        # distance to the truth are the ones users get; the README's figures are its).
+        import isotrack
+
+        surface_model = Path(isotrack.DEFAULT_MODEL)
+        res["surface_model"] = "isotrack.DEFAULT_MODEL"
         sections = (
             ("sph", lambda: bench_sph(sizes, repeats)),
             ("solver", lambda: bench_solver(sizes, repeats, 0.1 if quick else SOLVER_SAMPLE_S)),

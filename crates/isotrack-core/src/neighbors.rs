@@ -316,30 +316,27 @@ impl PointIndex {
     /// As [`PointIndex::for_each_within`] (the same points, in the order of their slots),
     /// scanning only the cells the query's disc overlaps ([`CellGrid::ranges_box`]).
     #[inline]
-    pub fn for_each_in_box(&self, q: [f64; 2], radius: f64, mut f: impl FnMut(usize, f64)) {
+    pub fn for_each_in_box(&self, q: [f64; 2], radius: f64, f: impl FnMut(usize, f64)) {
         assert!(
             radius <= self.max_radius(),
             "radius {radius} is beyond this index's cells"
         );
-        let r2 = radius * radius;
-        for s in self.grid.ranges_box(q[0], q[1], radius).iter() {
-            let p = self.sorted[s as usize];
-            let dx = p[0] - q[0];
-            let dy = p[1] - q[1];
-            let d2 = dx * dx + dy * dy;
-            if d2 < r2 {
-                f(self.order[s as usize] as usize, d2);
-            }
-        }
+        self.scan(self.grid.ranges_box(q[0], q[1], radius), q, radius, f)
     }
 
     /// As [`PointIndex::for_each_within`], scanning `cells` cells around the query's (at
     /// least [`PointIndex::cells_for`] the radius).
     #[inline]
-    pub fn for_each_in_cells(&self, q: [f64; 2], radius: f64, cells: usize, mut f: impl FnMut(usize, f64)) {
+    pub fn for_each_in_cells(&self, q: [f64; 2], radius: f64, cells: usize, f: impl FnMut(usize, f64)) {
         debug_assert!(cells <= self.reach && radius <= cells as f64 * self.grid.cell);
+        self.scan(self.grid.ranges_within(q[0], q[1], cells), q, radius, f)
+    }
+
+    /// `f(input_index, squared_distance)` for the points of `ranges` within `radius` of `q`.
+    #[inline(always)]
+    fn scan(&self, ranges: NeighborRanges, q: [f64; 2], radius: f64, mut f: impl FnMut(usize, f64)) {
         let r2 = radius * radius;
-        for s in self.grid.ranges_within(q[0], q[1], cells).iter() {
+        for s in ranges.iter() {
             let p = self.sorted[s as usize];
             let dx = p[0] - q[0];
             let dy = p[1] - q[1];

@@ -144,7 +144,7 @@ const CAP_CHUNK: usize = 512;
 /// large and hides one too small, and the model's errors are largest 0.5–2.5 d deep, design.md
 /// §12.) Bounds below `floor` are not applied, and asked particles below it bound nobody: with
 /// `floor` the splat's gate (`−GATE` less the offset), such a value draws only its core, inside
-/// the fluid, whatever it is (a third of the work at 100k particles). `index` holds every
+/// the fluid, whatever it is. `index` holds every
 /// particle within `radius` of an asked one when its cells allow such a query; otherwise an
 /// index of their own is built.
 fn cap_depths(index: &PointIndex, pos: &[[f64; 2]], asked: &[u32], s: &mut [f64], d: f64, floor: f64) {
