@@ -352,8 +352,10 @@ void isotrack_tracker_free(IsotrackTracker *tracker);
  * and shared by every stage. Writes φ_i to `out_phi` (n doubles) with ISOTRACK_STAGE_PHI and
  * φ̂ (without the offset_c) to `out_phi_hat` (n doubles) with ISOTRACK_STAGE_LEARNED; either
  * may be NULL to skip it. The isolines stay in the tracker for isotrack_tracker_isolines().
- * Results equal isotrack_zhu_bridson_grid / isotrack_model_predict /
- * isotrack_reconstruct_grid / isotrack_isolines called one by one.
+ * For a paper model, results equal isotrack_zhu_bridson_grid / isotrack_model_predict /
+ * isotrack_reconstruct_grid / isotrack_isolines called one by one; a surface model's φ̂ is
+ * its prediction at the particles it is asked about, the clip −3.5 at the deep ones, and the
+ * depth cap over both (docs/design.md §12), drawn by the splat.
  * Errors: ISOTRACK_ERR_NULL_POINTER, ISOTRACK_ERR_INVALID_ARGUMENT (non-finite positions
  * or features, unknown stage bits, ISOTRACK_STAGE_LEARNED without a model).
  *
