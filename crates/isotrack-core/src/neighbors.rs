@@ -381,12 +381,17 @@ mod tests {
         v
     }
 
+    /// `n` points uniform in the 2 × 1 box.
+    fn random_points(n: usize, seed: u64) -> Vec<[f64; 2]> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| [rng.random_range(0.0..2.0), rng.random_range(0.0..1.0)])
+            .collect()
+    }
+
     #[test]
     fn a_box_query_finds_every_point_of_its_disc_and_scans_fewer_cells() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
-        let pts: Vec<[f64; 2]> = (0..3000)
-            .map(|_| [rng.random_range(0.0..2.0), rng.random_range(0.0..1.0)])
-            .collect();
+        let pts = random_points(3000, 12);
         for (radius, reach, r) in [
             (0.05, 2, 0.03),
             (0.05, 2, 0.05),
@@ -416,10 +421,7 @@ mod tests {
 
     #[test]
     fn an_index_around_centres_finds_their_neighbours_in_the_same_order() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        let pts: Vec<[f64; 2]> = (0..3000)
-            .map(|_| [rng.random_range(0.0..2.0), rng.random_range(0.0..1.0)])
-            .collect();
+        let pts = random_points(3000, 11);
         let r = 0.05;
         let centres: Vec<u32> = (0..3000).step_by(97).collect();
         let (all, some) = (

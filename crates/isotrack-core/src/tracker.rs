@@ -144,9 +144,8 @@ const CAP_CHUNK: usize = 512;
 /// large and hides one too small, and the model's errors are largest 0.5–2.5 d deep, design.md
 /// §12.) Bounds below `floor` are not applied, and asked particles below it bound nobody: with
 /// `floor` the splat's gate (`−GATE` less the offset), such a value draws only its core, inside
-/// the fluid, whatever it is. `index` holds every
-/// particle within `radius` of an asked one when its cells allow such a query; otherwise an
-/// index of their own is built.
+/// the fluid, whatever it is. `index` holds every particle within `radius` of an asked one when
+/// its cells allow such a query; otherwise an index of their own is built.
 fn cap_depths(index: &PointIndex, pos: &[[f64; 2]], asked: &[u32], s: &mut [f64], d: f64, floor: f64) {
     let radius = CAP_REACH * d;
     let own;
@@ -290,12 +289,10 @@ pub struct TrackedFrame {
     pub times: StageTimes,
 }
 
-/// The particles a surface model was asked about, the index their features came from and the
-/// spacing (m).
+/// The particles a surface model was asked about and the index their features came from.
 struct Asked {
     which: Vec<u32>,
     index: PointIndex,
-    d: f64,
 }
 
 /// The per-frame pipeline with its settings and optional model.
@@ -370,7 +367,7 @@ impl Tracker {
         let fp = self.settings.features.expect("checked in new");
         let (which, all) = if m.target == "surface_distance" {
             let (index, which, x) = asked_features_indexed(pos, p.neighbors, p.density, p.pressure, fp)?;
-            (Some(Asked { which, index, d: fp.d }), x)
+            (Some(Asked { which, index }), x)
         } else {
             (None, invariant_features(pos, p.density, p.pressure, fp)?)
         };
@@ -468,7 +465,8 @@ impl Tracker {
                                 all[i as usize] = *v as f64;
                             }
                             let floor = splat.map_or(f64::NEG_INFINITY, |st| -st.gate / st.unit - m.offset_c);
-                            cap_depths(&a.index, &pos, &a.which, &mut all, a.d, floor);
+                            let d = s.features.expect("a surface model's features, checked in new").d;
+                            cap_depths(&a.index, &pos, &a.which, &mut all, d, floor);
                             all
                         }
                         None => y.iter().map(|&v| v as f64).collect(),
