@@ -114,8 +114,16 @@ def test_a_surface_model_draws_with_the_splat_and_a_paper_model_is_refused_there
     expected = np.full(len(x), -1.0)
     expected[deep] = lifted
     np.testing.assert_allclose(out.phi_hat, expected, rtol=0, atol=1e-12)
+    # The same values given draw the same isolines bit for bit: the oriented discs' normals come
+    # from the features' colour gradients for the asked particles, and are computed for the
+    # lifted deep ones, as the splat computes them for every gated particle.
     same = tr.frame(frame, phi=False, truth=False, phi_hat=out.phi_hat, offset_c=0.0).learned
     assert len(out.learned) == len(same) > 0
+    def vertices(lines):
+        return np.unique(np.concatenate(lines), axis=0)
+    np.testing.assert_array_equal(vertices(out.learned), vertices(same))
+    plain = isotrack.Tracker(frame.params, m, method="discs").frame(frame, phi=False, truth=False).learned
+    assert vertices(plain).shape != vertices(same).shape or (vertices(plain) != vertices(same)).any()
     with pytest.raises(ValueError, match="splat reconstruction, not centroid"):
         isotrack.Tracker(frame.params, m, method="centroid")
     paper = isotrack.constant_model(-0.01)

@@ -81,9 +81,11 @@ def reconstruct_grid(
 
     method "centroid": φ(x) = |x − x̄(x)| + Σ w_i(x)(φ̂_i + offset_c) (exactly Zhu–Bridson when
     φ̂ ≡ −radius and offset_c = 0); "softmin": −τ log Σ exp(−(|x − x_i| + φ̂_i + offset_c)/τ),
-    τ = radius/2 by default (0.25 d at the default radius); "splat" (the learned surface):
-    min(band, min_i (|x − x_i| + (φ̂_i + offset_c)·d)) with φ̂_i and offset_c in units of the
-    spacing `d` (required). Other lengths in metres.
+    τ = radius/2 by default (0.25 d at the default radius); "splat" (the learned surface): the
+    union of the particles' discs of radius −(φ̂_i + offset_c)·d, those near the surface cut by
+    the tangent line along their colour-gradient normal (design.md §12), φ̂_i and offset_c in
+    units of the spacing `d` (required); "discs": the same with plain discs,
+    min(band, min_i (|x − x_i| + (φ̂_i + offset_c)·d)). Other lengths in metres.
     """
     pos = positions_array(positions)
     phi = float_array(phi_particles, "phi_particles", 1)
@@ -94,10 +96,10 @@ def reconstruct_grid(
     off = float(offset_c)
     if not np.isfinite(off):
         raise ValueError("offset_c must be finite")
-    if method not in ("centroid", "softmin", "splat"):
-        raise ValueError(f"method must be 'centroid', 'softmin' or 'splat', got {method!r}")
-    if method == "splat" and d is None:
-        raise ValueError("the splat reconstruction needs the particle spacing d (m)")
+    if method not in ("centroid", "softmin", "splat", "discs"):
+        raise ValueError(f"method must be 'centroid', 'softmin', 'splat' or 'discs', got {method!r}")
+    if method in ("splat", "discs") and d is None:
+        raise ValueError(f"the {method} reconstruction needs the particle spacing d (m)")
     spacing = None if d is None else length(d, "d")
     o, g, s = grid_args(origin, dx, shape)
     return _core.reconstruct_grid(pos, phi, length(R, "R"), o, g, s, off, method, t, spacing)

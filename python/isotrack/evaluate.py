@@ -43,6 +43,13 @@ class Predictor:
     offset_c: float
     value: float | None = None  # the constant of the `constant` baseline (its target's units)
     target: str = "phi_zb"
+    method: str | None = None  # the reconstruction, when not the one its target needs
+
+
+def drawn_with(p: Predictor, method: str, name: str, offset_c: float) -> Predictor:
+    """The same predictions drawn with another reconstruction (e.g. "discs", the splat's plain
+    discs) and its own offset, under another name."""
+    return Predictor(name, p.predict, offset_c, p.value, p.target, method)
 
 
 def method_of(target: str) -> str:
@@ -133,15 +140,16 @@ OFFSET_XTOL_D = 1e-3
 
 
 def fit_offset(runs, predict_run: Callable, d: float, max_frames=12, frame_span=600,
-               target: str = "phi_zb", grid: int | None = None) -> float:
+               target: str = "phi_zb", grid: int | None = None, method: str | None = None) -> float:
     """The calibration offset c (metres; units of d for the surface distance) minimising the mean symmetric isoline distance to
     ground truth over `max_frames` frames spread over the first `frame_span` frames of the
     training runs (design.md §2; the paper added 0.1). A coarse grid over OFFSET_BOUNDS_D finds
     the basin (the objective is piecewise smooth, not convex), then a bounded scalar
     minimisation refines it to OFFSET_XTOL_D·d. The span bounds the cost of the LSTM, whose
     predictions at frame k need the rollout over every frame before it. `grid`: points of the
-    coarse grid (default OFFSET_GRID, SURFACE_OFFSET_GRID for the surface distance)."""
-    objective = _offset_objective(runs, predict_run, max_frames, frame_span, method_of(target))
+    coarse grid (default OFFSET_GRID, SURFACE_OFFSET_GRID for the surface distance); `method`:
+    the reconstruction (default: what the target needs)."""
+    objective = _offset_objective(runs, predict_run, max_frames, frame_span, method or method_of(target))
     return _minimise_offset(objective, d, target, grid)
 
 
@@ -259,13 +267,14 @@ def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: i
         for k in ks:
             fr = read_frame(f, k)
             if not trackers:
-                trackers = {m: Tracker(fr.params, dx_factor=dx_factor, method=m) for m in ("centroid", "splat")}
+                trackers = {m: Tracker(fr.params, dx_factor=dx_factor, method=m)
+                            for m in ("centroid", "splat", "discs")}
             t = trackers["centroid"].frame(fr, phi=False, fields=True)
             cases.append((k, fr, t.truth_field, t.truth))
         surface_truth: dict[int, np.ndarray] = {}
         for p in predictors:
             phis = p.predict(f, n)
-            tr = trackers[method_of(p.target)]
+            tr = trackers[p.method or method_of(p.target)]
             dist, ious, errs = [], [], []
             for k, fr, gt, gl in cases:
                 lt = tr.frame(fr, phi=False, truth=False, fields=True, phi_hat=phis[k],

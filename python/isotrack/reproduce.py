@@ -649,7 +649,8 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
         md += ["## The learned surface (the default pipeline of the viewer, `track` and the C ABI; "
                "design.md §12)", "",
                "Claim (issue 17): from invariant neighbourhood features a network predicts each "
-               "particle's distance to the surface, and the union of discs it implies draws the "
+               "particle's distance to the surface, and the union of discs it implies (the outermost cut at "
+               "their tangents) draws the "
                "surface — closer than the best constant, at any spacing.", body.strip(), ""]
     md += ["## Discussion", "", _discussion(by, prop, summaries, t, rows, dists), ""]
     text = "\n".join(md)

@@ -28,6 +28,9 @@ from .tracker import SolverMismatchWarning
 #: The spacings every test scene is scored at (m): 0.7x, 1x and 1.4x the training spacing.
 SPACINGS = (0.014, 0.02, 0.028)
 MODEL = "surface"
+#: The prefix of the rows drawn with the splat's plain discs (method "discs") instead of its
+#: oriented ones: the same predictions, what the oriented discs buy (design.md §12).
+DISCS = "discs:"
 #: The other solver scored (the viewer's), at the training spacing.
 OTHER_SOLVER, OTHER_SPACING = "pbf", 0.02
 #: The surface model trains at lr 1e-3 with the surface preset's schedule and loss
@@ -69,6 +72,7 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
     """Run the study at the budget of a reproduce preset ``P``; returns the summary."""
     from .dataset import build_dataset
     from .evaluate import (
+        drawn_with,
         ensure_run,
         fit_baselines,
         fit_offset,
@@ -106,12 +110,19 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
                                     grid=P.offset_grid))
         models[seed] = path
     const, exact = fit_baselines(train_runs, d, P.offset_frames, target="surface_distance", grid=P.offset_grid)
+
+    # The plain-disc rows: the same predictions with the offsets fitted for plain discs.
+    def plain(p):
+        c = fit_offset(train_runs, p.predict, d, P.offset_frames, target=p.target, grid=P.offset_grid,
+                       method="discs")
+        return drawn_with(p, "discs", DISCS + p.name, c)
+    plains = [plain(exact)] + [plain(model_predictor(f"{MODEL}#{s}", p)) for s, p in models.items()]
     rows = []
     for spacing in SPACINGS:
         for scene in TEST_SCENES:
             run = ensure_run(scene, runs / f"d{spacing:g}", P.test_frames, progress, kernel="wendland",
                              spacing=spacing)
-            preds = [const, exact] + [model_predictor(f"{MODEL}#{s}", p) for s, p in models.items()]
+            preds = [const, exact] + [model_predictor(f"{MODEL}#{s}", p) for s, p in models.items()] + plains
             for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
                 rows.append({"spacing": spacing, **r})
             if progress:
@@ -133,6 +144,7 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
         "baselines": {CONSTANT: {"value_d": const.value, "offset_c_d": const.offset_c},
                       EXACT: {"offset_c_d": exact.offset_c}},
         "offset_c_d": [_offset(p) for p in models.values()],
+        "offset_c_d_plain_discs": {p.name: p.offset_c for p in plains},
         "frames": {"train": P.train_frames, "test": P.test_frames, "scored_every": P.seed_eval_stride,
                    "scored_of_first": P.seed_eval_frames},
         "training": _training(models[0]),
@@ -179,19 +191,33 @@ def summary_markdown(s: dict) -> str:
          f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames of each test "
          "scene, beside the best constant and the exact target through the same splat.",
          "", f"Validation R² of s_i / d: {_spread(s['r2_validation'])}.", ""]
+    # The plain-disc columns when the study drew them (summaries before session 17 did not).
+    discs = any(r["model"].startswith(DISCS) for r in rows)
+    if discs:
+        L += ["The last two columns draw the same values with the splat's plain discs (method "
+              "`discs`) instead of its oriented ones, each with its offset fitted for plain discs on the "
+              "training frames (design.md §12).", ""]
+    cols = [MODEL, CONSTANT, EXACT] + ([f"{MODEL}, plain discs", f"{EXACT}, plain discs"] if discs else [])
     for metric, label in (("mean_dist_mean_d", "mean isoline distance (d)"), ("iou_mean", "IoU")):
-        L += [f"## {label}", "", "| d (m) | scene | " + " | ".join([MODEL, CONSTANT, EXACT]) + " |",
-              "|---|---|---|---|---|"]
+        L += [f"## {label}", "", "| d (m) | scene | " + " | ".join(cols) + " |",
+              "|---|---|" + "---|" * len(cols)]
         for sp in s["spacings"]:
-            for scene in sorted({r["scene"] for r in rows if r["spacing"] == sp}):
-                here = [r for r in rows if r["spacing"] == sp and r["scene"] == scene]
-                model = _spread([r[metric] for r in here if r["model"].startswith(MODEL)])
-                by = {r["model"]: r[metric] for r in here}
-                L.append(f"| {sp:g} | {scene} | {model} | {by[CONSTANT]:.3f} | {by[EXACT]:.3f} |")
-            allm = [r[metric] for r in rows if r["spacing"] == sp and r["model"].startswith(MODEL)]
-            L.append(f"| {sp:g} | **mean** | {np.mean(allm):.3f} | "
-                     f"{np.mean([r[metric] for r in rows if r['spacing'] == sp and r['model'] == CONSTANT]):.3f} | "
-                     f"{np.mean([r[metric] for r in rows if r['spacing'] == sp and r['model'] == EXACT]):.3f} |")
+            scenes = sorted({r["scene"] for r in rows if r["spacing"] == sp})
+            for scene in scenes + ["**mean**"]:
+                here = [r for r in rows if r["spacing"] == sp and (scene == "**mean**" or r["scene"] == scene)]
+
+                def mean(pick, here=here, metric=metric) -> float:
+                    return float(np.mean([r[metric] for r in here if pick(r["model"])]))
+                if scene == "**mean**":
+                    cells = [f"{mean(lambda m: m.startswith(MODEL)):.3f}"]
+                else:
+                    cells = [_spread([r[metric] for r in here if r["model"].startswith(MODEL)])]
+                cells += [f"{mean(lambda m: m == CONSTANT):.3f}", f"{mean(lambda m: m == EXACT):.3f}"]
+                if discs:
+                    disc_rows = [r[metric] for r in here if r["model"].startswith(DISCS + MODEL)]
+                    cells += [f"{np.mean(disc_rows):.3f}" if scene == "**mean**" else _spread(disc_rows),
+                              f"{mean(lambda m: m == DISCS + EXACT):.3f}"]
+                L.append(f"| {sp:g} | {scene} | " + " | ".join(cells) + " |")
         L.append("")
     other = s.get("other_solver_rows") or []
     if other:

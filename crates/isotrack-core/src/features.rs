@@ -136,7 +136,24 @@ pub fn invariant_features(
     check_inputs(positions.len(), density, pressure, fp, None)?;
     // Cells of half the radius: fewer candidates per query.
     let index = PointIndex::with_reach(positions, WIDE * fp.h, 2);
-    Ok(features_with(&index, positions, density, pressure, fp, None))
+    Ok(features_with(&index, positions, density, pressure, fp, None).0)
+}
+
+/// The colour gradients of the particles `which` (the second output of [`features_with`]:
+/// `−Σ_j d² ∇W_ij · d` at support `h`, pointing out of the fluid, its length the `grad`
+/// feature), from an index around them with the features' cells: the same sums, bit for bit,
+/// as the features of a frame give those particles.
+pub(crate) fn colour_gradients(positions: &[[f64; 2]], which: &[u32], d: f64, h: f64) -> Vec<[f32; 2]> {
+    let index = PointIndex::around(positions, WIDE * h, 2, which);
+    // Only the gradients are kept: the density and pressure columns are not read for them.
+    let zeros = vec![0f32; positions.len()];
+    let fp = FeatureParams {
+        d,
+        h,
+        rho0: 1.0,
+        k: 1.0,
+    };
+    features_with(&index, positions, &zeros, &zeros, fp, Some(which)).1
 }
 
 /// The checks of the features' inputs but the positions' (checked once by the caller): one
@@ -263,7 +280,9 @@ fn hmax(v: f32x4) -> f32 {
 }
 
 /// As [`invariant_features`] with an index built for radius `≥ WIDE · h`, for every particle
-/// or only those in `which`.
+/// or only those in `which`; with each row's colour gradient `−Σ_j d² ∇W_ij · d` as a vector
+/// (the `grad` feature is its length; it points out of the fluid): the oriented splat's
+/// normals (`surface::disc_normals`).
 ///
 /// The sums run `LANES` candidates at a time (`f32x4`, one lane per candidate of the index's
 /// cell-ordered scan, the lanes' partial sums added in one fixed order), masked instead of
@@ -280,7 +299,7 @@ pub(crate) fn features_with(
     pressure: &[f32],
     fp: FeatureParams,
     which: Option<&[u32]>,
-) -> Vec<f32> {
+) -> (Vec<f32>, Vec<[f32; 2]>) {
     let width = INVARIANT_FEATURES.len();
     let FeatureParams { d, h, rho0, k } = fp;
     let norm = 1.0 / lattice_wsum(d, h);
@@ -295,12 +314,14 @@ pub(crate) fn features_with(
     let away = (4.0 * wide) as f32;
     let rows = which.map_or(positions.len(), <[u32]>::len);
     let mut out = vec![0f32; rows * width];
+    let mut gradients = vec![[0f32; 2]; rows];
     let (zero, one) = (f32x4::ZERO, f32x4::ONE);
     // Per thread: the scan's lanes, kept for the projections onto the normal (known only once
     // the colour gradient is summed).
     out.par_chunks_mut(width)
+        .zip(gradients.par_iter_mut())
         .enumerate()
-        .for_each_init(Vec::new, |lanes: &mut Vec<Lanes>, (r, row)| {
+        .for_each_init(Vec::new, |lanes: &mut Vec<Lanes>, (r, (row, gradient))| {
             let i = which.map_or(r, |w| w[r] as usize);
             lanes.clear();
             let q = positions[i];
@@ -371,6 +392,7 @@ pub(crate) fn features_with(
             let aniso = if lam1 > 0.0 { lam2 / lam1 } else { 0.0 };
             let (gx, gy) = (sum(gx), sum(gy));
             let grad = (gx * gx + gy * gy).sqrt() * d * d * d;
+            *gradient = [(gx * d * d * d) as f32, (gy * d * d * d) as f32];
             // Σ W'(r)(x_j − x_i)/r is −∇c: it points out of the fluid. Where it is weak its
             // direction is noise (rounding, in a symmetric neighbourhood), so the reaches blend
             // into the direction-free farthest neighbour's distance below |∇c| d³ = REACH_GRAD
@@ -411,7 +433,7 @@ pub(crate) fn features_with(
                 *o = v as f32;
             }
         });
-    out
+    (out, gradients)
 }
 
 #[cfg(test)]

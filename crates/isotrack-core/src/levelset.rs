@@ -79,8 +79,9 @@ pub enum Method {
     /// `φ(x) = −τ log Σ exp(−(|x − x_i| + φ̂_i + c)/τ)` over particles within `R`.
     SoftMin { tau: f64 },
     /// `φ(x) = min(band, min_i (|x − x_i| + (φ̂_i + c)·unit))`, the union of discs of the
-    /// learned surface (`surface.rs`); the values and the offset are in units of `unit` (d),
-    /// so a model and its offset serve any spacing.
+    /// learned surface (`surface.rs`), the outermost cut by their tangent lines unless the
+    /// settings keep them plain; the values and the offset are in units of `unit` (d), so a
+    /// model and its offset serve any spacing.
     Splat(SplatSettings),
 }
 

@@ -21,12 +21,24 @@
 //! Nodes no splat reaches hold `+band` (outside). The min is exact in floating point and
 //! order-independent, so the field is bit-identical for any thread count.
 //!
+//! **Oriented discs** (the default; [`SplatSettings::discs`] keeps them plain): a gated
+//! particle whose colour gradient gives a direction (`splat_normals`: the outward normal `n̂_i`
+//! of `Σ_j (1 − r/R)² (x_i − x_j)/r` within `R = NORMAL_REACH · d`, where at least
+//! `NORMAL_MIN`) splats `max(n̂_i·(x − x_i) + v_i, |x − x_i| + v_i − margin)` instead of
+//! `|x − x_i| + v_i`: its disc, widened by `margin` and cut by the line tangent to its
+//! predicted surface point. A flat surface's outermost discs (radius `d/2` at a lattice's
+//! top row) touch only at the surface and leave scallops between them that the union of
+//! discs draws as dents; cut discs fill them while staying below the tangent. The term
+//! reaches as far as the plain disc's, so it rises to `band − margin` at the rim instead of
+//! jumping there.
+//!
 //! **Isolines** ([`splat_isolines`]): the same field, evaluated and contoured only on the
 //! tiles the gated particles' discs reach (the narrow band), so the work grows with the
 //! surface rather than the area; what the tracker draws.
 
 use crate::contour::{self, Polyline};
 use crate::error::{invalid, Result};
+use crate::features::colour_gradients;
 use crate::levelset::{self, check_positions, GridSpec, Radius};
 use crate::narrowband::{link_pieces, tile_counts, tile_piece, Piece, TileNodes, TILE};
 use crate::neighbors::bounds;
@@ -47,6 +59,17 @@ pub const GATE: f64 = 2.0;
 pub const CORE: f64 = 1.5;
 /// The field is clamped at `+BAND` (units of d) outside.
 pub const BAND: f64 = 1.0;
+/// An oriented disc reaches `MARGIN` (units of d) beyond its radius `−v`, cut by the line
+/// tangent to its predicted surface point (module docs). Chosen with `NORMAL_MIN` on the
+/// training scenes' frames (design.md §12).
+pub const MARGIN: f64 = 0.15;
+/// The support of the colour gradient that orients the discs, units of d (the scenes'
+/// default SPH support, 2.8 d: about 24 neighbours).
+pub const NORMAL_REACH: f64 = 2.8;
+/// Below this colour-gradient strength (the `grad` feature, `|Σ_j d² ∇W_ij| d`, Wendland at
+/// support `NORMAL_REACH · d`) the disc stays plain: a flat lattice's top row has 0.44, its
+/// second 0.06, the rows below 0 (jittered by 0.1 d: 0.41–0.49, and 0.02–0.16 below).
+pub const NORMAL_MIN: f64 = 0.25;
 
 /// The signed distance (metres) from every particle to the Zhu–Bridson zero isoline of the
 /// particles (radius `radius`, kernel radius `r_big`, metres), drawn on a grid of spacing
@@ -183,34 +206,103 @@ pub struct SplatSettings {
     pub core: f64,
     /// Clamp of the field outside.
     pub band: f64,
+    /// The gated particles' discs cut by their tangent lines (`None`: plain discs).
+    pub orient: Option<Orient>,
+}
+
+/// The lengths of the oriented discs, metres (module docs).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Orient {
+    /// How far beyond its radius an oriented disc reaches.
+    pub margin: f64,
+    /// The colour gradient's support.
+    pub reach: f64,
 }
 
 impl SplatSettings {
-    /// The defaults (`GATE`, `CORE`, `BAND`) at particle spacing `d` (metres).
+    /// The defaults (`GATE`, `CORE`, `BAND`, oriented discs of `MARGIN` and `NORMAL_REACH`)
+    /// at particle spacing `d` (metres).
     pub fn for_spacing(d: f64) -> Self {
         SplatSettings {
             unit: d,
             gate: GATE * d,
             core: CORE * d,
             band: BAND * d,
+            orient: Some(Orient {
+                margin: MARGIN * d,
+                reach: NORMAL_REACH * d,
+            }),
+        }
+    }
+
+    /// [`SplatSettings::for_spacing`] with plain discs: the union of discs of radius `−v_i`.
+    pub fn discs(d: f64) -> Self {
+        SplatSettings {
+            orient: None,
+            ..Self::for_spacing(d)
         }
     }
 
     pub fn validate(&self) -> Result<()> {
+        let orient = self.orient.map(|o| [("margin", o.margin), ("normal reach", o.reach)]);
         for (name, v) in [
             ("unit", self.unit),
             ("gate", self.gate),
             ("core", self.core),
             ("band", self.band),
-        ] {
+        ]
+        .into_iter()
+        .chain(orient.into_iter().flatten())
+        {
             if !(v.is_finite() && v > 0.0) {
                 return Err(invalid(format!(
                     "splat {name} must be a positive finite length, got {v}"
                 )));
             }
         }
+        if let Some(o) = self.orient.filter(|o| o.margin > self.band) {
+            return Err(invalid(format!(
+                "splat margin {} must not exceed the band {} (an oriented disc reaches no farther \
+                 than a plain one)",
+                o.margin, self.band
+            )));
+        }
         Ok(())
     }
+}
+
+/// The unit outward normals of the particles `which` whose discs are oriented, written into
+/// `normals` (left as they are for the others, `[0, 0]`: a plain disc), from their colour
+/// gradients `grads` ([`crate::features::colour_gradients`] at support `orient.reach`):
+/// those gated (value `≥ −gate`) whose gradient is at least [`NORMAL_MIN`] long.
+pub(crate) fn set_disc_normals(
+    normals: &mut [[f32; 2]],
+    value: &[f64],
+    st: &SplatSettings,
+    which: &[u32],
+    grads: &[[f32; 2]],
+) {
+    for (&i, g) in which.iter().zip(grads) {
+        let len = (g[0] as f64).hypot(g[1] as f64);
+        if value[i as usize] >= -st.gate && len >= NORMAL_MIN {
+            normals[i as usize] = [(g[0] as f64 / len) as f32, (g[1] as f64 / len) as f32];
+        }
+    }
+}
+
+/// The normals of the oriented discs ([`set_disc_normals`]) of every gated particle, their colour
+/// gradients computed here; empty for plain discs.
+pub(crate) fn splat_normals(positions: &[[f64; 2]], value: &[f64], st: &SplatSettings) -> Vec<[f32; 2]> {
+    let Some(o) = st.orient else {
+        return Vec::new();
+    };
+    let gated: Vec<u32> = (0..positions.len() as u32)
+        .filter(|&i| value[i as usize] >= -st.gate)
+        .collect();
+    let grads = colour_gradients(positions, &gated, st.unit, o.reach);
+    let mut normals = vec![[0.0f32; 2]; positions.len()];
+    set_disc_normals(&mut normals, value, st, &gated, &grads);
+    normals
 }
 
 /// The splat field plus what it cost.
@@ -246,7 +338,10 @@ fn check_splat(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings, g
     Ok(())
 }
 
-/// How far from itself a particle of value `v` is splatted (module docs).
+/// How far from itself a particle of value `v` is splatted (module docs): an oriented disc
+/// as far as a plain one, so that its term reaches `band − margin` at the rim instead of
+/// jumping from 0 to the clamp there (measured: a flat lattice surface drawn 0.09 d off by
+/// the jump when the shape ended at `margin − v`).
 #[inline(always)]
 fn reach(st: &SplatSettings, v: f64) -> f64 {
     if v >= -st.gate {
@@ -254,6 +349,39 @@ fn reach(st: &SplatSettings, v: f64) -> f64 {
     } else {
         st.core
     }
+}
+
+/// One particle's shape: how far from itself it is splatted ([`reach`]), its outward normal
+/// (`[0, 0]` for a plain disc) and how far beyond `−v` it reaches along it (0 for a plain
+/// disc).
+#[derive(Clone, Copy)]
+struct Shape {
+    rad: f64,
+    normal: [f32; 2],
+    margin: f32,
+}
+
+/// The shape of a particle of value `v` with normal `normal` (from [`splat_normals`]).
+#[inline(always)]
+fn shape(st: &SplatSettings, v: f64, normal: [f32; 2]) -> Shape {
+    match st.orient {
+        Some(o) if v >= -st.gate && normal != [0.0, 0.0] => Shape {
+            rad: reach(st, v),
+            normal,
+            margin: o.margin as f32,
+        },
+        _ => Shape {
+            rad: reach(st, v),
+            normal: [0.0, 0.0],
+            margin: 0.0,
+        },
+    }
+}
+
+/// The normal of particle `i` (`[0, 0]` when `normals` is empty: plain discs).
+#[inline(always)]
+fn normal_of(normals: &[[f32; 2]], i: usize) -> [f32; 2] {
+    normals.get(i).copied().unwrap_or([0.0, 0.0])
 }
 
 /// The node indices `⌈lo/dx⌉ ..= ⌊hi/dx⌋` within `0 ..= n − 1` (`None` when empty), for
@@ -328,8 +456,10 @@ impl Window {
         }
     }
 
-    /// `node = min(node, |node − p| + v)` on the window's nodes of the box within `rad` of
-    /// the particle at `(px, py)` (offsets from the grid origin): one particle's splat.
+    /// `node = min(node, max(n̂·(node − p) + v, |node − p| + v − m))` on the window's nodes of
+    /// the box within `rad` of the particle at `(px, py)` (offsets from the grid origin): one
+    /// particle's splat. A plain disc has `n̂ = 0`, `m = 0`: `max(v, |node − p| + v)` is
+    /// `|node − p| + v` exactly (rounding is monotone), the disc's own term.
     ///
     /// In f32, eight nodes at a time, without branches (whether a node is in the disc, and
     /// whether the particle lowers it, are coin flips at the disc's rim); a lane past the box
@@ -339,7 +469,7 @@ impl Window {
     /// rounding is below 10⁻⁶ of the distance from the grid's origin, and a group of nodes costs
     /// one square root of eight lanes where f64 took two of four.
     #[inline]
-    fn splat(&mut self, px: f64, py: f64, v: f64, rad: f64, dx: f64, ((ja, jb), (ia, ib)): NodeBox) {
+    fn splat(&mut self, px: f64, py: f64, v: f64, sh: Shape, dx: f64, ((ja, jb), (ia, ib)): NodeBox) {
         let (ja, jb) = (ja.max(self.j0), jb.min(self.j1));
         let (ia, ib) = (ia.max(self.i0), ib.min(self.i0 + self.width - 1));
         if ja > jb || ia > ib {
@@ -347,17 +477,18 @@ impl Window {
         }
         let stride = Self::stride(self.width);
         let (px, py, v, dx) = (px as f32, py as f32, v as f32, dx as f32);
-        let (vr2, vv, vdx, vpx) = (
-            f32x8::splat((rad * rad) as f32),
-            f32x8::splat(v),
+        let (vr2, vdx, vpx) = (
+            f32x8::splat((sh.rad * sh.rad) as f32),
             f32x8::splat(dx),
             f32x8::splat(px),
         );
+        let (vm, vnx) = (f32x8::splat(v - sh.margin), f32x8::splat(sh.normal[0]));
         let last = f32x8::splat(ib as f32);
         let lanes = f32x8::from([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
         for j in ja..=jb {
             let ddy = j as f32 * dx - py;
             let vddy2 = f32x8::splat(ddy * ddy);
+            let vny = f32x8::splat(sh.normal[1] * ddy + v);
             let row = &mut self.buf[(j - self.j0) * stride..];
             for ii in (ia..=ib).step_by(LANES) {
                 let c: &mut [f32; LANES] = (&mut row[ii - self.i0..ii - self.i0 + LANES])
@@ -366,7 +497,7 @@ impl Window {
                 let col = f32x8::splat(ii as f32) + lanes;
                 let ddx = col * vdx - vpx;
                 let d2 = ddx * ddx + vddy2;
-                let t = d2.sqrt() + vv;
+                let t = (d2.sqrt() + vm).max(vnx * ddx + vny);
                 let old = f32x8::from(*c);
                 let lower = col.cmp_le(last) & d2.cmp_lt(vr2) & t.cmp_lt(old);
                 *c = lower.blend(t, old).to_array();
@@ -379,11 +510,27 @@ impl Window {
 /// particles' `s_i` plus any offset), splatted as the module docs say.
 pub fn splat_grid(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings, grid: GridSpec) -> Result<Splat> {
     check_splat(positions, value, settings, grid)?;
+    let normals = splat_normals(positions, value, &settings);
+    Ok(splat_grid_checked(positions, value, &normals, settings, grid))
+}
+
+/// [`splat_grid`] on inputs already checked, with the normals of [`splat_normals`].
+pub(crate) fn splat_grid_checked(
+    positions: &[[f64; 2]],
+    value: &[f64],
+    normals: &[[f32; 2]],
+    settings: SplatSettings,
+    grid: GridSpec,
+) -> Splat {
     let (nx, ny, dx) = (grid.nx, grid.ny, grid.dx);
+    let shapes: Vec<Shape> = (0..positions.len())
+        .into_par_iter()
+        .map(|i| shape(&settings, value[i], normal_of(normals, i)))
+        .collect();
     let boxes: Vec<Option<NodeBox>> = positions
         .par_iter()
-        .zip(value.par_iter())
-        .map(|(p, &v)| node_box(p[0] - grid.origin[0], p[1] - grid.origin[1], reach(&settings, v), &grid))
+        .zip(shapes.par_iter())
+        .map(|(p, sh)| node_box(p[0] - grid.origin[0], p[1] - grid.origin[1], sh.rad, &grid))
         .collect();
     // Particles bucketed by the strips their splat rows touch (CSR, in particle order).
     let n_strips = ny.div_ceil(STRIP);
@@ -417,7 +564,7 @@ pub fn splat_grid(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings
                 p[0] - grid.origin[0],
                 p[1] - grid.origin[1],
                 v,
-                reach(&settings, v),
+                shapes[i as usize],
                 dx,
                 b,
             );
@@ -425,7 +572,7 @@ pub fn splat_grid(positions: &[[f64; 2]], value: &[f64], settings: SplatSettings
         w.write_to(rows, settings.band);
     });
     let gated = value.iter().filter(|v| **v >= -settings.gate).count();
-    Ok(Splat { field, gated })
+    Splat { field, gated }
 }
 
 /// The splat's isolines plus what they cost.
@@ -464,13 +611,18 @@ pub fn splat_isolines(
     if !level.is_finite() {
         return Err(invalid("level must be finite"));
     }
-    Ok(splat_isolines_checked(positions, value, settings, grid, level))
+    let normals = splat_normals(positions, value, &settings);
+    Ok(splat_isolines_checked(
+        positions, value, &normals, settings, grid, level,
+    ))
 }
 
-/// [`splat_isolines`] on inputs already checked (the tracker's).
+/// [`splat_isolines`] on inputs already checked (the tracker's), with the normals of
+/// [`splat_normals`].
 pub(crate) fn splat_isolines_checked(
     positions: &[[f64; 2]],
     value: &[f64],
+    normals: &[[f32; 2]],
     settings: SplatSettings,
     grid: GridSpec,
     level: f64,
@@ -613,9 +765,9 @@ pub(crate) fn splat_isolines_checked(
             for &i in &members[start[t] as usize..start[t + 1] as usize] {
                 let (p, v) = (positions[i as usize], value[i as usize]);
                 let (px, py) = offset(&p);
-                let rad = reach(&settings, v);
-                if let Some(b) = node_box(px, py, rad, &grid) {
-                    w.splat(px, py, v, rad, dx, b);
+                let sh = shape(&settings, v, normal_of(normals, i as usize));
+                if let Some(b) = node_box(px, py, sh.rad, &grid) {
+                    w.splat(px, py, v, sh, dx, b);
                 }
             }
             let mut vals = vec![0.0; tn.len()];
@@ -733,33 +885,141 @@ mod tests {
             ny: 70,
             nx: 80,
         };
-        let st = SplatSettings::for_spacing(d);
-        let sp = splat_grid(&pts, &v, st, grid).unwrap();
-        for j in 0..grid.ny {
-            for i in 0..grid.nx {
-                // The min over the terms each particle is splatted with (module docs), in
-                // the splat's own arithmetic (offsets from the grid origin).
-                let mut want = st.band as f32;
-                let dx = grid.dx as f32;
-                for (p, vi) in pts.iter().zip(&v) {
-                    let (px, py) = ((p[0] - grid.origin[0]) as f32, (p[1] - grid.origin[1]) as f32);
-                    let (ddx, ddy) = (i as f32 * dx - px, j as f32 * dx - py);
-                    let d2 = ddx * ddx + ddy * ddy;
-                    let reach = if *vi >= -st.gate { st.band - vi } else { st.core };
-                    if d2 < (reach * reach) as f32 {
-                        want = want.min(d2.sqrt() + *vi as f32);
+        for st in [SplatSettings::for_spacing(d), SplatSettings::discs(d)] {
+            let sp = splat_grid(&pts, &v, st, grid).unwrap();
+            let normals = splat_normals(&pts, &v, &st);
+            let oriented = normals.iter().filter(|n| **n != [0.0, 0.0]).count();
+            if st.orient.is_some() {
+                // The gated particles of the disk's rim.
+                assert!(oriented > 10 && oriented < pts.len() / 2, "{oriented} oriented");
+            } else {
+                assert!(normals.is_empty());
+            }
+            for j in 0..grid.ny {
+                for i in 0..grid.nx {
+                    // The min over the terms each particle is splatted with (module docs), in
+                    // the splat's own arithmetic (offsets from the grid origin).
+                    let mut want = st.band as f32;
+                    let dx = grid.dx as f32;
+                    for (k, (p, vi)) in pts.iter().zip(&v).enumerate() {
+                        let (px, py) = ((p[0] - grid.origin[0]) as f32, (p[1] - grid.origin[1]) as f32);
+                        let (ddx, ddy) = (i as f32 * dx - px, j as f32 * dx - py);
+                        let d2 = ddx * ddx + ddy * ddy;
+                        let n = normals.get(k).copied().unwrap_or([0.0, 0.0]);
+                        let reach = if *vi >= -st.gate { st.band - vi } else { st.core };
+                        let m = match st.orient {
+                            Some(o) if *vi >= -st.gate && n != [0.0, 0.0] => o.margin as f32,
+                            _ => 0.0,
+                        };
+                        if d2 < (reach * reach) as f32 {
+                            let v32 = *vi as f32;
+                            let t = (d2.sqrt() + (v32 - m)).max(n[0] * ddx + (n[1] * ddy + v32));
+                            want = want.min(t);
+                        }
                     }
+                    let want = if want >= st.band as f32 {
+                        st.band
+                    } else {
+                        (want as f64).min(st.band)
+                    };
+                    assert_eq!(sp.field[j * grid.nx + i], want, "node ({j}, {i})");
                 }
-                let want = if want >= st.band as f32 {
-                    st.band
-                } else {
-                    (want as f64).min(st.band)
-                };
-                assert_eq!(sp.field[j * grid.nx + i], want, "node ({j}, {i})");
+            }
+            // Nodes no particle reaches are outside at exactly the clamp.
+            assert!(sp.field.contains(&st.band) && sp.field.iter().all(|&v| v <= st.band));
+        }
+    }
+
+    #[test]
+    fn normals_of_a_lattice_block_point_out_of_its_faces() {
+        // A block of 30 × 10 lattice points: the middle of its top row points up, of its
+        // bottom row down, of its side columns sideways; its interior is too balanced to
+        // orient (and every particle is gated here).
+        let d = 0.02;
+        let pts: Vec<[f64; 2]> = (0..10)
+            .flat_map(|j| (0..30).map(move |i| [i as f64 * d, j as f64 * d]))
+            .collect();
+        let v = vec![-0.5 * d; pts.len()];
+        let n = splat_normals(&pts, &v, &SplatSettings::for_spacing(d));
+        let near = |i: usize, j: usize, want: [f32; 2]| {
+            let got = n[j * 30 + i];
+            assert!(
+                (got[0] - want[0]).abs() < 1e-6 && (got[1] - want[1]).abs() < 1e-6,
+                "({i}, {j}): {got:?}, want {want:?}"
+            );
+        };
+        for i in 5..25 {
+            near(i, 9, [0.0, 1.0]);
+            near(i, 0, [0.0, -1.0]);
+        }
+        for j in 4..6 {
+            near(0, j, [-1.0, 0.0]);
+            near(29, j, [1.0, 0.0]);
+        }
+        for j in 3..7 {
+            for i in 3..27 {
+                assert_eq!(n[j * 30 + i], [0.0, 0.0], "interior ({i}, {j})");
             }
         }
-        // Nodes no particle reaches are outside at exactly the clamp.
-        assert!(sp.field.contains(&st.band) && sp.field.iter().all(|&v| v <= st.band));
+        // Deep particles are never oriented.
+        let deep = vec![-2.5 * d; pts.len()];
+        assert!(splat_normals(&pts, &deep, &SplatSettings::for_spacing(d))
+            .iter()
+            .all(|n| *n == [0.0, 0.0]));
+    }
+
+    #[test]
+    fn oriented_discs_of_exact_distances_fill_the_scallops_under_a_flat_surface() {
+        // A lattice block whose particles carry their exact distance to the line half a
+        // spacing above the top row. Neither shape crosses the line; plain discs leave
+        // scallops under it between the top row's discs (radius d/2, touching only at the
+        // line), which the oriented top row (cut at the line) partly fills.
+        let d = 0.02;
+        let top = 0.1 + 9.5 * d;
+        let pts: Vec<[f64; 2]> = (0..10)
+            .flat_map(|j| (0..30).map(move |i| [0.1 + i as f64 * d, 0.1 + j as f64 * d]))
+            .collect();
+        let v: Vec<f64> = pts.iter().map(|p| (p[1] - top).max(-S_CLIP * d)).collect();
+        // A fine grid over 20 columns in the middle, from a spacing below the line to half one
+        // above it, its nodes midway between lines of 0.01 d: the nodes inside above the line,
+        // and the area outside below it (d² per column).
+        let dx = 0.01 * d;
+        let grid = GridSpec {
+            origin: [0.1 + 5.0 * d, top - d + 0.5 * dx],
+            dx,
+            ny: 150,
+            nx: 2000,
+        };
+        let gaps = |st: SplatSettings| -> (usize, f64) {
+            let field = splat_grid(&pts, &v, st, grid).unwrap().field;
+            let (mut above, mut missing) = (0, 0);
+            for (j, row) in field.chunks(grid.nx).enumerate() {
+                let y = grid.origin[1] + j as f64 * dx;
+                for f in row {
+                    above += (*f < 0.0 && y > top) as usize;
+                    missing += (*f >= 0.0 && y < top) as usize;
+                }
+            }
+            (above, missing as f64 * dx * dx / (d * d) / 20.0)
+        };
+        let (oriented, plain) = (gaps(SplatSettings::for_spacing(d)), gaps(SplatSettings::discs(d)));
+        assert_eq!((oriented.0, plain.0), (0, 0), "inside above the line");
+        // Plain: per column, the gap between the line and the second row's discs of radius
+        // 1.5 d (flatter than the top row's of radius d/2): ∫ (1.5 − √(2.25 − x²)) dx over
+        // |x| < ½, 0.0283 d².
+        assert!(
+            (plain.1 - 0.0283).abs() < 0.002,
+            "plain discs leave {} d² per column",
+            plain.1
+        );
+        // Oriented: the top row's shapes reach MARGIN beyond d/2 under the line, flat on it,
+        // so the gap left is only where they and the second row's discs both fall short:
+        // 0.0067 d² at MARGIN = 0.15 d (by quadrature of the same union).
+        assert!(
+            (oriented.1 - 0.0067).abs() < 0.0015,
+            "oriented {} d² per column",
+            oriented.1
+        );
     }
 
     /// The isolines' vertices as bit patterns, sorted (two contours of one field link the

@@ -11,9 +11,12 @@
 use crate::contour::{isolines, Polyline};
 use crate::error::{invalid, Result};
 use crate::features::{
-    check_inputs, features_with, invariant_features, lattice_count, FeatureParams, INVARIANT_FEATURES, WIDE,
+    check_inputs, colour_gradients, features_with, invariant_features, lattice_count, FeatureParams,
+    INVARIANT_FEATURES, WIDE,
 };
-use crate::surface::{splat_grid, splat_isolines_checked, S_CLIP};
+use crate::surface::{
+    set_disc_normals, splat_grid_checked, splat_isolines_checked, splat_normals, SplatSettings, S_CLIP,
+};
 
 /// How many neighbours below a full lattice's count a particle may miss and still count
 /// as having a full fluid neighbourhood (a particle one spacing below a flat surface misses 3
@@ -93,18 +96,27 @@ pub fn asked_features(
     pressure: &[f32],
     fp: FeatureParams,
 ) -> Result<(Vec<u32>, Vec<f32>)> {
-    asked_features_indexed(pos, neighbors, density, pressure, fp).map(|(_, which, x)| (which, x))
+    asked_features_indexed(pos, neighbors, density, pressure, fp).map(|a| (a.which, a.x))
 }
 
-/// [`asked_features`] and the index they were computed with, which holds every particle
-/// within `1.6 h` of an asked one (the features' reach).
+/// The particles a surface model is asked about ([`asked_features`]), their features and
+/// colour gradients, and the index they were computed with, which holds every particle within
+/// `1.6 h` of an asked one (the features' reach).
+struct Asked {
+    which: Vec<u32>,
+    x: Vec<f32>,
+    gradients: Vec<[f32; 2]>,
+    index: PointIndex,
+}
+
+/// [`asked_features`] with their colour gradients and index.
 fn asked_features_indexed(
     pos: &[[f64; 2]],
     neighbors: &[i32],
     density: &[f32],
     pressure: &[f32],
     fp: FeatureParams,
-) -> Result<(PointIndex, Vec<u32>, Vec<f32>)> {
+) -> Result<Asked> {
     check_positions(pos)?;
     check_neighbors(pos.len(), neighbors, fp.d, fp.h)?;
     let partial = partial_particles(neighbors, fp.d, fp.h);
@@ -122,8 +134,13 @@ fn asked_features_indexed(
         (PointIndex::around(pos, wide, 2, &which), which)
     };
     check_inputs(pos.len(), density, pressure, fp, Some(&which))?;
-    let x = features_with(&index, pos, density, pressure, fp, Some(&which));
-    Ok((index, which, x))
+    let (x, gradients) = features_with(&index, pos, density, pressure, fp, Some(&which));
+    Ok(Asked {
+        which,
+        x,
+        gradients,
+        index,
+    })
 }
 
 /// The reach of [`cap_depths`], in units of `d`. Measured with session 15's built-in model (dam break at
@@ -289,12 +306,6 @@ pub struct TrackedFrame {
     pub times: StageTimes,
 }
 
-/// The particles a surface model was asked about and the index their features came from.
-struct Asked {
-    which: Vec<u32>,
-    index: PointIndex,
-}
-
 /// The per-frame pipeline with its settings and optional model.
 #[derive(Clone, Debug)]
 pub struct Tracker {
@@ -366,8 +377,9 @@ impl Tracker {
         }
         let fp = self.settings.features.expect("checked in new");
         let (which, all) = if m.target == "surface_distance" {
-            let (index, which, x) = asked_features_indexed(pos, p.neighbors, p.density, p.pressure, fp)?;
-            (Some(Asked { which, index }), x)
+            let mut a = asked_features_indexed(pos, p.neighbors, p.density, p.pressure, fp)?;
+            let x = std::mem::take(&mut a.x);
+            (Some(a), x)
         } else {
             (None, invariant_features(pos, p.density, p.pressure, fp)?)
         };
@@ -387,6 +399,40 @@ impl Tracker {
             }
         }
         Ok((which, x))
+    }
+
+    /// The oriented discs' normals: from the colour gradients the features computed when the
+    /// splat's gradient is theirs (the same spacing and support), those of gated particles the
+    /// model was not asked about (lifted by the depth cap) computed here, bit for bit what
+    /// [`crate::surface::splat_grid`] computes for every gated particle.
+    fn splat_normals(
+        &self,
+        pos: &[[f64; 2]],
+        value: &[f64],
+        st: SplatSettings,
+        asked: Option<&Asked>,
+    ) -> Vec<[f32; 2]> {
+        let same = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs();
+        let (Some(a), Some(o), Some(fp)) = (asked, st.orient, self.settings.features) else {
+            return splat_normals(pos, value, &st);
+        };
+        if !(same(st.unit, fp.d) && same(o.reach, fp.h)) {
+            return splat_normals(pos, value, &st);
+        }
+        let mut normals = vec![[0.0f32; 2]; pos.len()];
+        set_disc_normals(&mut normals, value, &st, &a.which, &a.gradients);
+        let mut was_asked = vec![false; pos.len()];
+        for &i in &a.which {
+            was_asked[i as usize] = true;
+        }
+        let rest: Vec<u32> = (0..pos.len() as u32)
+            .filter(|&i| !was_asked[i as usize] && value[i as usize] >= -st.gate)
+            .collect();
+        if !rest.is_empty() {
+            let grads = colour_gradients(pos, &rest, fp.d, fp.h);
+            set_disc_normals(&mut normals, value, &st, &rest, &grads);
+        }
+        normals
     }
 
     pub fn settings(&self) -> &TrackerSettings {
@@ -442,8 +488,8 @@ impl Tracker {
             }
         }
         if stages.learned {
-            let (phi_hat, offset_c) = match values {
-                Values::Given { phi_hat, offset_c } => (phi_hat.to_vec(), offset_c),
+            let (phi_hat, offset_c, asked) = match values {
+                Values::Given { phi_hat, offset_c } => (phi_hat.to_vec(), offset_c, None),
                 Values::Model => {
                     let m = self.model.as_ref().ok_or_else(|| {
                         invalid("the learned stages need a model (the tracker has none) or given values")
@@ -472,7 +518,7 @@ impl Tracker {
                         None => y.iter().map(|&v| v as f64).collect(),
                     };
                     out.times.inference = t.elapsed().as_secs_f64();
-                    (phi_hat, m.offset_c)
+                    (phi_hat, m.offset_c, which)
                 }
             };
             levelset::check_reconstruction(&phi_hat, n, s.r_big, offset_c, s.method)?;
@@ -482,9 +528,10 @@ impl Tracker {
                 // The isolines from the band's tiles alone (reconstruction and contour in one
                 // pass, timed as the reconstruction); the whole field only when asked for.
                 let value: Vec<f64> = phi_hat.iter().map(|v| (v + offset_c) * u).collect();
-                out.learned = Some(splat_isolines_checked(&pos, &value, st, s.grid, 0.0).lines);
+                let normals = self.splat_normals(&pos, &value, st, asked.as_ref());
+                out.learned = Some(splat_isolines_checked(&pos, &value, &normals, st, s.grid, 0.0).lines);
                 if stages.fields {
-                    out.learned_field = Some(splat_grid(&pos, &value, st, s.grid)?.field);
+                    out.learned_field = Some(splat_grid_checked(&pos, &value, &normals, st, s.grid).field);
                 }
                 out.times.reconstruct = t.elapsed().as_secs_f64();
             } else {
@@ -511,7 +558,7 @@ impl Tracker {
 mod tests {
     use super::*;
     use crate::levelset::{reconstruct_grid, zhu_bridson_grid, zhu_bridson_particles};
-    use crate::surface::SplatSettings;
+    use crate::surface::splat_grid;
 
     /// A pool and a drop, with made-up pressure, density and neighbor counts.
     struct Sample {
@@ -660,9 +707,12 @@ mod tests {
             .field;
         let want = isolines(&want_field, s.grid, 0.0).unwrap();
         assert!(!want.is_empty());
+        // The vertices as a set: a closed loop repeats its first vertex, and where a contour
+        // starts a loop depends on the order it meets the crossings.
         let bits = |l: &[Polyline]| {
             let mut v: Vec<[u64; 2]> = l.iter().flatten().map(|p| [p[0].to_bits(), p[1].to_bits()]).collect();
             v.sort_unstable();
+            v.dedup();
             v
         };
         for fields in [false, true] {
@@ -897,7 +947,8 @@ mod tests {
                 k: 2000.0,
             };
             let nb = if h < d { vec![-3; n] } else { nb };
-            let (index, which, _) = asked_features_indexed(&pos, &nb, &vec![1000.0; n], &vec![0.0; n], fp).unwrap();
+            let Asked { index, which, .. } =
+                asked_features_indexed(&pos, &nb, &vec![1000.0; n], &vec![0.0; n], fp).unwrap();
             assert!(which.len() > 50, "{} asked", which.len());
             // The exact target (a signed distance, clipped) passes unchanged.
             let exact: Vec<f64> = crate::surface::surface_distance(&pos, 0.5 * d, 2.0 * d, 0.25 * d, S_CLIP * d)

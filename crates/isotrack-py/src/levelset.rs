@@ -105,18 +105,19 @@ pub fn reconstruct_grid<'py>(
         .into_pyarray(py))
 }
 
-/// A reconstruction by name: "centroid", "softmin" (with its τ, m) or "splat" (the learned
-/// surface's, its lengths from the spacing `d`, m).
+/// A reconstruction by name: "centroid", "softmin" (with its τ, m), "splat" (the learned
+/// surface's oriented discs, its lengths from the spacing `d`, m) or "discs" (the splat with
+/// plain discs).
 pub(crate) fn method_of(name: &str, tau: f64, d: Option<f64>) -> PyResult<Method> {
+    use isotrack_core::surface::SplatSettings;
+    let spacing = || d.ok_or_else(|| PyValueError::new_err(format!("the {name} reconstruction needs the spacing d")));
     match name {
         "centroid" => Ok(Method::Centroid),
         "softmin" => Ok(Method::SoftMin { tau }),
-        "splat" => match d {
-            Some(d) => Ok(Method::Splat(isotrack_core::surface::SplatSettings::for_spacing(d))),
-            None => Err(PyValueError::new_err("the splat reconstruction needs the spacing d")),
-        },
+        "splat" => Ok(Method::Splat(SplatSettings::for_spacing(spacing()?))),
+        "discs" => Ok(Method::Splat(SplatSettings::discs(spacing()?))),
         other => Err(PyValueError::new_err(format!(
-            "unknown reconstruction method {other:?}; expected 'centroid', 'softmin' or 'splat'"
+            "unknown reconstruction method {other:?}; expected 'centroid', 'softmin', 'splat' or 'discs'"
         ))),
     }
 }
