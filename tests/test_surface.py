@@ -253,3 +253,21 @@ def test_the_band_draws_the_whole_fields_isolines_where_a_splash_pulls_rows_apar
     whole = isotrack.isolines(out.learned_field, origin, dx)
     assert len(out.learned) == len(whole) > 0
     assert isoline_distance(out.learned, whole, sim.params.d)[1] == 0.0
+
+
+def test_at_another_support_the_product_draws_what_the_splat_draws(tmp_path):
+    # At h = 3.2 d the features' colour gradient is not the splat's (2.8 d): the tracker
+    # computes the oriented discs' normals as the splat does, so a model's isolines still equal
+    # those of its values given to the same tracker, bit for bit.
+    from isotrack.scenes import scene_text
+
+    sim = isotrack.Simulation(scene_text("dam_break") + "\n[physics]\nh_factor = 3.2\n", None, 0)
+    sim.step_frame(60)
+    assert abs(sim.params.h - 3.2 * sim.params.d) < 1e-12
+    m = _surface_model(tmp_path / "s.safetensors", bias=-0.8)
+    tr = isotrack.Tracker(sim.params, m)
+    out = tr.frame(sim, phi=False, truth=False)
+    given = tr.frame(sim, phi=False, truth=False, phi_hat=out.phi_hat, offset_c=0.0).learned
+    assert len(out.learned) > 0
+    np.testing.assert_array_equal(np.unique(np.concatenate(out.learned), axis=0),
+                                  np.unique(np.concatenate(given), axis=0))

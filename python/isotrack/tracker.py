@@ -137,7 +137,7 @@ class Tracker:
         """Run the stages on `frame` (a `Simulation` is read in place). The learned stages
         run when there is a model or `phi_hat` (per-particle values replacing the model's) and
         `offset_c` (default the model's, or 0), both in the reconstruction's unit: metres for
-        centroid and softmin, units of d for splat."""
+        centroid and softmin, units of d for splat and discs."""
         if learned is None:
             learned = self.model is not None or phi_hat is not None
         given = None
