@@ -272,8 +272,12 @@ def scene_metrics(run: Path, predictors: list[Predictor], frames: int, stride: i
             t = trackers["centroid"].frame(fr, phi=False, fields=True)
             cases.append((k, fr, t.truth_field, t.truth))
         surface_truth: dict[int, np.ndarray] = {}
+        # Predictors drawing the same predictions another way (`drawn_with`) share them.
+        predicted: dict[Callable, np.ndarray] = {}
         for p in predictors:
-            phis = p.predict(f, n)
+            if p.predict not in predicted:
+                predicted[p.predict] = p.predict(f, n)
+            phis = predicted[p.predict]
             tr = trackers[p.method or method_of(p.target)]
             dist, ious, errs = [], [], []
             for k, fr, gt, gl in cases:

@@ -111,18 +111,21 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
         models[seed] = path
     const, exact = fit_baselines(train_runs, d, P.offset_frames, target="surface_distance", grid=P.offset_grid)
 
-    # The plain-disc rows: the same predictions with the offsets fitted for plain discs.
+    seed_preds = [model_predictor(f"{MODEL}#{s}", p) for s, p in models.items()]
+
+    # The plain-disc rows: the same predictions (computed once per scene, `scene_metrics`)
+    # with the offsets fitted for plain discs.
     def plain(p):
         c = fit_offset(train_runs, p.predict, d, P.offset_frames, target=p.target, grid=P.offset_grid,
                        method="discs")
         return drawn_with(p, "discs", DISCS + p.name, c)
-    plains = [plain(exact)] + [plain(model_predictor(f"{MODEL}#{s}", p)) for s, p in models.items()]
+    plains = [plain(p) for p in [exact] + seed_preds]
     rows = []
     for spacing in SPACINGS:
         for scene in TEST_SCENES:
             run = ensure_run(scene, runs / f"d{spacing:g}", P.test_frames, progress, kernel="wendland",
                              spacing=spacing)
-            preds = [const, exact] + [model_predictor(f"{MODEL}#{s}", p) for s, p in models.items()] + plains
+            preds = [const, exact] + seed_preds + plains
             for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
                 rows.append({"spacing": spacing, **r})
             if progress:
@@ -131,7 +134,7 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
     for scene in TEST_SCENES:
         run = ensure_run(scene, runs / OTHER_SOLVER, P.test_frames, progress, kernel="wendland",
                          spacing=OTHER_SPACING, solver=OTHER_SOLVER)
-        preds = [const, exact] + [model_predictor(f"{MODEL}#{s}", p) for s, p in models.items()]
+        preds = [const, exact] + seed_preds
         with warnings.catch_warnings():  # trained on WCSPH frames, scored on these on purpose
             warnings.simplefilter("ignore", SolverMismatchWarning)
             for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):

@@ -23,8 +23,8 @@
 //!
 //! **Oriented discs** (the default; [`SplatSettings::discs`] keeps them plain): a gated
 //! particle whose colour gradient gives a direction (`splat_normals`: the outward normal `n̂_i`
-//! of `Σ_j (1 − r/R)² (x_i − x_j)/r` within `R = NORMAL_REACH · d`, where at least
-//! `NORMAL_MIN`) splats `max(n̂_i·(x − x_i) + v_i, |x − x_i| + v_i − margin)` instead of
+//! of the features' `−Σ_j d² ∇W_ij · d`, Wendland at support `NORMAL_REACH · d`, where it is at
+//! least `NORMAL_MIN` long) splats `max(n̂_i·(x − x_i) + v_i, |x − x_i| + v_i − margin)` instead of
 //! `|x − x_i| + v_i`: its disc, widened by `margin` and cut by the line tangent to its
 //! predicted surface point. A flat surface's outermost discs (radius `d/2` at a lattice's
 //! top row) touch only at the surface and leave scallops between them that the union of
@@ -364,17 +364,14 @@ struct Shape {
 /// The shape of a particle of value `v` with normal `normal` (from [`splat_normals`]).
 #[inline(always)]
 fn shape(st: &SplatSettings, v: f64, normal: [f32; 2]) -> Shape {
-    match st.orient {
-        Some(o) if v >= -st.gate && normal != [0.0, 0.0] => Shape {
-            rad: reach(st, v),
-            normal,
-            margin: o.margin as f32,
-        },
-        _ => Shape {
-            rad: reach(st, v),
-            normal: [0.0, 0.0],
-            margin: 0.0,
-        },
+    let (normal, margin) = match st.orient {
+        Some(o) if v >= -st.gate && normal != [0.0, 0.0] => (normal, o.margin as f32),
+        _ => ([0.0, 0.0], 0.0),
+    };
+    Shape {
+        rad: reach(st, v),
+        normal,
+        margin,
     }
 }
 
