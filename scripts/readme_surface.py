@@ -42,7 +42,7 @@ def section(src: Path, cmd: str) -> str:
          f"`{cmd}` — the new pipeline: {len(feats)} translation- and scale-invariant neighbourhood "
          f"features → a {len(feats)}-64-32-1 network ({t.get('epochs')} epochs, lr {t.get('lr')} "
          f"{t.get('schedule')}, loss weighted toward the surface) → each particle's signed distance "
-         "to the surface s_i / d → the splat (a union of discs, the outermost cut at their tangents) → "
+         "to the surface s_i / d → the splat (a union of discs, the outermost cut at their tangents, neighbouring shallow ones bridged) → "
          "isolines; trained on "
          + ", ".join(f"`{x}`" for x in t.get("dataset_scenes") or ["train"]) + " at "
          "d = 0.02 m, scored on every test scene at three spacings beside the best constant and the "

@@ -48,9 +48,10 @@ def test_a_constant_through_the_splat_is_clearly_worse_than_the_exact_target(fra
     exact = isoline_distance(tr.frame(frame, phi=False, truth=False, phi_hat=s).learned, truth, p.d)[0]
     consts = [isoline_distance(tr.frame(frame, phi=False, truth=False, phi_hat=np.full(len(s), c)).learned,
                                truth, p.d)[0] for c in np.linspace(-1.5, -0.25, 11)]
-    # measured: exact 0.08 d, the best constant 0.50 d
+    # measured: exact 0.036 d, the best constant 0.106 d (0.08 and 0.50 before the bridges,
+    # which fill the scallops a constant's discs left): the bar is 2x.
     assert exact < 0.15, exact
-    assert min(consts) > 3 * exact, (min(consts), exact)
+    assert min(consts) > 2 * exact, (min(consts), exact)
 
 
 def test_track_draws_the_built_in_learned_surface_by_default(frame):
@@ -192,15 +193,16 @@ def test_surface_dataset_holds_invariant_features_and_the_distance_target(tmp_pa
 
 
 def test_surface_baselines_are_fitted_in_units_of_d(tmp_path):
-    # The best constant sits near -0.8 d whatever the spacing: value and offset are in units
-    # of d, so the same pair serves a run at another spacing.
+    # The best constant sits near -0.4 d whatever the spacing (-0.8 d before the bridges,
+    # which fill between smaller discs): value and offset are in units of d (in metres the sum
+    # would be ~-0.01), so the same pair serves a run at another spacing.
     from isotrack.evaluate import fit_baselines
     from isotrack.simulate import simulate_to_h5
 
     run = simulate_to_h5("dam_break", tmp_path / "r.h5", frames=3, progress=False)
     const, exact = fit_baselines([run], 0.02, max_frames=3, target="surface_distance")
     assert const.target == exact.target == "surface_distance"
-    assert -1.3 < const.value + const.offset_c < -0.4, (const.value, const.offset_c)
+    assert -1.3 < const.value + const.offset_c < -0.2, (const.value, const.offset_c)
     assert abs(exact.offset_c) < 0.3, exact.offset_c
 
 

@@ -83,9 +83,10 @@ def reconstruct_grid(
     φ̂ ≡ −radius and offset_c = 0); "softmin": −τ log Σ exp(−(|x − x_i| + φ̂_i + offset_c)/τ),
     τ = radius/2 by default (0.25 d at the default radius); "splat" (the learned surface): the
     union of the particles' discs of radius −(φ̂_i + offset_c)·d, those near the surface cut by
-    the tangent line along their colour-gradient normal (design.md §12), φ̂_i and offset_c in
-    units of the spacing `d` (required); "discs": the same with plain discs,
-    min(band, min_i (|x − x_i| + (φ̂_i + offset_c)·d)). Other lengths in metres.
+    the tangent line along their colour-gradient normal, and the bridges between neighbouring
+    shallow discs (design.md §12), φ̂_i and offset_c in units of the spacing `d` (required);
+    "discs": plain discs alone, min(band, min_i (|x − x_i| + (φ̂_i + offset_c)·d)). Other
+    lengths in metres.
     """
     pos = positions_array(positions)
     phi = float_array(phi_particles, "phi_particles", 1)

@@ -650,7 +650,7 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
                "design.md §12)", "",
                "Claim (issue 17): from invariant neighbourhood features a network predicts each "
                "particle's distance to the surface, and the union of discs it implies (the outermost cut at "
-               "their tangents) draws the "
+               "their tangents, neighbouring shallow ones bridged) draws the "
                "surface — closer than the best constant, at any spacing.", body.strip(), ""]
     md += ["## Discussion", "", _discussion(by, prop, summaries, t, rows, dists), ""]
     text = "\n".join(md)

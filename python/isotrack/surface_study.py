@@ -29,7 +29,7 @@ from .tracker import SolverMismatchWarning
 SPACINGS = (0.014, 0.02, 0.028)
 MODEL = "surface"
 #: The prefix of the rows drawn with the splat's plain discs (method "discs") instead of its
-#: oriented ones: the same predictions, what the oriented discs buy (design.md §12).
+#: oriented and bridged ones: the same predictions, what those buy (design.md §12).
 DISCS = "discs:"
 #: The other solver scored (the viewer's), at the training spacing.
 OTHER_SOLVER, OTHER_SPACING = "pbf", 0.02
@@ -198,8 +198,8 @@ def summary_markdown(s: dict) -> str:
     discs = any(r["model"].startswith(DISCS) for r in rows)
     if discs:
         L += ["The last two columns draw the same values with the splat's plain discs (method "
-              "`discs`) instead of its oriented ones, each with its offset fitted for plain discs on the "
-              "training frames (design.md §12).", ""]
+              "`discs`) instead of its oriented and bridged ones, each with its offset fitted for plain "
+              "discs on the training frames (design.md §12).", ""]
     cols = [MODEL, CONSTANT, EXACT] + ([f"{MODEL}, plain discs", f"{EXACT}, plain discs"] if discs else [])
     for metric, label in (("mean_dist_mean_d", "mean isoline distance (d)"), ("iou_mean", "IoU")):
         L += [f"## {label}", "", "| d (m) | scene | " + " | ".join(cols) + " |",

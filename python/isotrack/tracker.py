@@ -93,8 +93,8 @@ class Tracker:
     """The per-frame pipeline for frames with `params` (a `Simulation`'s or a `Frame`'s):
     grid spacing `dx_factor · d` over the domain; `model` (an `isotrack.Model`) gives φ̂;
     `method` is the reconstruction: "centroid" (M, the paper's), "softmin" (with `tau`, m),
-    "splat" (the learned surface's union of oriented discs, values in units of d) or "discs"
-    (the same with plain discs). Default: what the model's target needs ("splat" for a model
+    "splat" (the learned surface's union of oriented discs and the bridges between them, values
+    in units of d) or "discs" (plain discs alone). Default: what the model's target needs ("splat" for a model
     of the surface distance, else "centroid")."""
 
     def __init__(self, params: Params, model=None, dx_factor: float = DX_FACTOR,

@@ -32,18 +32,30 @@
 //! reaches as far as the plain disc's, so it rises to `band − margin` at the rim instead of
 //! jumping there.
 //!
+//! **Bridges** (the default, [`SplatSettings::bridge`]): every pair of shallow particles
+//! (values `≥ −depth`) less than `reach` apart also splats, over the nodes whose projection
+//! onto the segment between them lies on it (`0 ≤ t ≤ 1`), `|perp| + v_i + t (v_j − v_i)`
+//! (`perp` the distance from the segment's line): the trapezoid joining their discs'
+//! diameters across the segment, inside the convex hull of the two discs. The Zhu–Bridson
+//! surface joins nearby particles by a neck (two particles `L < 2R` apart share their
+//! midpoint's centroid: a capsule of radius `r` between them), which the union of discs
+//! misses — thin sheets and splashes lose their necks, a flat surface keeps scallops between
+//! its outermost discs; bridges fill both, and with exact values stay inside wherever the
+//! truth is convex between the two particles (a bridge's ends are its discs' terms, which the
+//! oriented discs never exceed). Deeper pairs are not bridged: their discs overlap enough.
+//!
 //! **Isolines** ([`splat_isolines`]): the same field, evaluated and contoured only on the
-//! tiles the gated particles' discs reach (the narrow band), so the work grows with the
-//! surface rather than the area; what the tracker draws.
+//! tiles the gated particles' discs and the bridges reach (the narrow band), so the work
+//! grows with the surface rather than the area; what the tracker draws.
 
 use crate::contour::{self, Polyline};
 use crate::error::{invalid, Result};
 use crate::features::colour_gradients;
 use crate::levelset::{self, check_positions, GridSpec, Radius};
 use crate::narrowband::{link_pieces, tile_counts, tile_piece, Piece, TileNodes, TILE};
-use crate::neighbors::bounds;
+use crate::neighbors::{bounds, PointIndex};
 use rayon::prelude::*;
-use wide::{f32x8, CmpLe, CmpLt};
+use wide::{f32x8, CmpGe, CmpLe, CmpLt};
 
 /// Clip of the target, in units of d: deeper particles carry `−S_CLIP`.
 pub const S_CLIP: f64 = 3.5;
@@ -70,6 +82,14 @@ pub const NORMAL_REACH: f64 = 2.8;
 /// support `NORMAL_REACH · d`) the disc stays plain: a flat lattice's top row has 0.44, its
 /// second 0.06, the rows below 0 (jittered by 0.1 d: 0.41–0.49, and 0.02–0.16 below).
 pub const NORMAL_MIN: f64 = 0.25;
+/// How far apart (units of d) two particles may lie for a bridge between their discs
+/// (module docs), and how deep they may lie (`value ≥ −BRIDGE_DEPTH · d`). Chosen on
+/// training frames (design.md §12).
+pub const BRIDGE: f64 = 1.75;
+pub const BRIDGE_DEPTH: f64 = 1.0;
+/// Bridges between particles closer than this (units of d) are skipped: their discs nearly
+/// coincide, and the bridge's direction would be rounding.
+const BRIDGE_MIN: f64 = 1e-3;
 
 /// The signed distance (metres) from every particle to the Zhu–Bridson zero isoline of the
 /// particles (radius `radius`, kernel radius `r_big`, metres), drawn on a grid of spacing
@@ -208,6 +228,17 @@ pub struct SplatSettings {
     pub band: f64,
     /// The gated particles' discs cut by their tangent lines (`None`: plain discs).
     pub orient: Option<Orient>,
+    /// Bridges between shallow particles (`None`: none).
+    pub bridge: Option<Bridges>,
+}
+
+/// The lengths of the bridges, metres (module docs).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bridges {
+    /// Particles closer than this are bridged...
+    pub reach: f64,
+    /// ...when both carry a value of at least `−depth`.
+    pub depth: f64,
 }
 
 /// The lengths of the oriented discs, metres (module docs).
@@ -220,7 +251,8 @@ pub struct Orient {
 }
 
 impl SplatSettings {
-    /// The defaults (`GATE`, `CORE`, `BAND`, oriented discs of `MARGIN` and `NORMAL_REACH`)
+    /// The defaults (`GATE`, `CORE`, `BAND`, oriented discs of `MARGIN` and `NORMAL_REACH`,
+    /// bridges of `BRIDGE` and `BRIDGE_DEPTH`)
     /// at particle spacing `d` (metres).
     pub fn for_spacing(d: f64) -> Self {
         SplatSettings {
@@ -232,13 +264,19 @@ impl SplatSettings {
                 margin: MARGIN * d,
                 reach: NORMAL_REACH * d,
             }),
+            bridge: Some(Bridges {
+                reach: BRIDGE * d,
+                depth: BRIDGE_DEPTH * d,
+            }),
         }
     }
 
-    /// [`SplatSettings::for_spacing`] with plain discs: the union of discs of radius `−v_i`.
+    /// [`SplatSettings::for_spacing`] with plain discs and no bridges: the union of discs of
+    /// radius `−v_i`.
     pub fn discs(d: f64) -> Self {
         SplatSettings {
             orient: None,
+            bridge: None,
             ..Self::for_spacing(d)
         }
     }
@@ -253,7 +291,11 @@ impl SplatSettings {
         ]
         .into_iter()
         .chain(orient.into_iter().flatten())
-        {
+        .chain(
+            self.bridge
+                .into_iter()
+                .flat_map(|b| [("bridge reach", b.reach), ("bridge depth", b.depth)]),
+        ) {
             if !(v.is_finite() && v > 0.0) {
                 return Err(invalid(format!(
                     "splat {name} must be a positive finite length, got {v}"
@@ -303,6 +345,156 @@ pub(crate) fn splat_normals(positions: &[[f64; 2]], value: &[f64], st: &SplatSet
     let mut normals = vec![[0.0f32; 2]; positions.len()];
     set_disc_normals(&mut normals, value, st, &gated, &grads);
     normals
+}
+
+/// Gated particles per parallel chunk of [`bridges`]' searches.
+const BRIDGE_CHUNK: usize = 512;
+
+/// The pairs `(a, b)`, `a < b`, of shallow particles (value `≥ −depth`) at least
+/// `BRIDGE_MIN · unit` and less than `reach` apart (none when `st.bridge` is `None`), in the
+/// order of `a`, then of the index's slots: the bridges of the splat (module docs).
+pub(crate) fn bridges(positions: &[[f64; 2]], value: &[f64], st: &SplatSettings) -> Vec<[u32; 2]> {
+    let Some(Bridges { reach, depth }) = st.bridge else {
+        return Vec::new();
+    };
+    let gated: Vec<u32> = (0..positions.len() as u32)
+        .filter(|&i| value[i as usize] >= -depth)
+        .collect();
+    if gated.len() < 2 {
+        return Vec::new();
+    }
+    let at: Vec<[f64; 2]> = gated.iter().map(|&i| positions[i as usize]).collect();
+    let index = PointIndex::new(&at, reach);
+    let min2 = (BRIDGE_MIN * st.unit).powi(2);
+    let found: Vec<Vec<[u32; 2]>> = (0..gated.len())
+        .collect::<Vec<_>>()
+        .par_chunks(BRIDGE_CHUNK)
+        .map(|ks| {
+            let mut out = Vec::with_capacity(4 * ks.len());
+            for &k in ks {
+                index.for_each_within(at[k], reach, |m, d2| {
+                    if m > k && d2 >= min2 {
+                        out.push([gated[k], gated[m]]);
+                    }
+                });
+            }
+            out
+        })
+        .collect();
+    found.concat()
+}
+
+/// One bridge's coefficients, in the splat's f32 arithmetic on offsets from the grid origin
+/// (module docs): from its first particle at `(px, py)`, along `e` to the second,
+/// `t = at·Δx + bt·Δy` and `perp = bp·Δy − ap·Δx`; its term is `|perp| + (t·dv + va)` where
+/// `0 ≤ t ≤ 1`, below the clamp only within `rad` of the segment. In f64, for the rows: the
+/// segment's ends `a`, `b`, its direction `e` and length `l`, and the strip `0 ≤ t ≤ 1`,
+/// `|perp| ≤ rad` on the row `w = y − a_y` as `u = x − a_x` in `[kt·w + t0, kt·w + t1] ∩
+/// [kp·w − half, kp·w + half]` (`None`: the row lies wholly inside or outside that slab).
+#[derive(Clone, Copy)]
+struct BridgeShape {
+    a: [f64; 2],
+    b: [f64; 2],
+    e: [f64; 2],
+    l: f64,
+    px: f32,
+    py: f32,
+    at: f32,
+    bt: f32,
+    ap: f32,
+    bp: f32,
+    va: f32,
+    dv: f32,
+    rad: f64,
+    slab_t: Option<(f64, f64, f64)>,
+    slab_p: Option<(f64, f64)>,
+}
+
+/// The shape of the bridge between particles `i` and `j` (offsets from `origin`).
+#[inline]
+fn bridge_shape(
+    positions: &[[f64; 2]],
+    value: &[f64],
+    st: &SplatSettings,
+    origin: [f64; 2],
+    [i, j]: [u32; 2],
+) -> BridgeShape {
+    let (p, q) = (positions[i as usize], positions[j as usize]);
+    let (vi, vj) = (value[i as usize], value[j as usize]);
+    let a = [p[0] - origin[0], p[1] - origin[1]];
+    let b = [q[0] - origin[0], q[1] - origin[1]];
+    let (ex, ey) = ((q[0] - p[0]) as f32, (q[1] - p[1]) as f32);
+    let inv_l2 = 1.0 / (ex * ex + ey * ey);
+    let inv_l = inv_l2.sqrt();
+    let e = [q[0] - p[0], q[1] - p[1]];
+    let l2 = e[0] * e[0] + e[1] * e[1];
+    let (l, rad) = (l2.sqrt(), st.band - vi.min(vj));
+    BridgeShape {
+        a,
+        b,
+        e,
+        l,
+        px: a[0] as f32,
+        py: a[1] as f32,
+        at: ex * inv_l2,
+        bt: ey * inv_l2,
+        ap: ey * inv_l,
+        bp: ex * inv_l,
+        va: vi as f32,
+        dv: (vj - vi) as f32,
+        rad,
+        slab_t: (e[0] != 0.0).then(|| (-e[1] / e[0], (l2 / e[0]).min(0.0), (l2 / e[0]).max(0.0))),
+        slab_p: (e[1] != 0.0).then(|| (e[0] / e[1], (rad * l / e[1]).abs())),
+    }
+}
+
+impl BridgeShape {
+    /// The `u = x − a_x` (metres) of the strip `0 ≤ t ≤ 1`, `|perp| ≤ rad` on the row at
+    /// `w = y − a_y`, as an interval (empty when its ends cross).
+    #[inline(always)]
+    fn row_span(&self, w: f64) -> (f64, f64) {
+        let (inf, e) = (f64::INFINITY, self.e);
+        let (lo_t, hi_t) = match self.slab_t {
+            Some((k, t0, t1)) => (k * w + t0, k * w + t1),
+            // A vertical segment: the row's t is the same at every u.
+            None if (0.0..=e[1] * e[1]).contains(&(e[1] * w)) => (-inf, inf),
+            None => (inf, -inf),
+        };
+        let (lo_p, hi_p) = match self.slab_p {
+            Some((k, half)) => (k * w - half, k * w + half),
+            // A horizontal segment: the row's perp is the same at every u.
+            None if (e[0] * w / self.l).abs() <= self.rad => (-inf, inf),
+            None => (inf, -inf),
+        };
+        (lo_t.max(lo_p), hi_t.min(hi_p))
+    }
+}
+
+/// Whether the bridge's strip (`0 ≤ t ≤ 1`, `|perp| ≤ rad`), widened by `margin`, meets the
+/// rectangle `[x0, x1] × [y0, y1]` (offsets from the grid origin), by separating axes: the
+/// rectangle's own are the bridge's box (its caller's), the strip's are tested here.
+fn bridge_meets(b: &BridgeShape, [x0, x1, y0, y1]: [f64; 4], margin: f64) -> bool {
+    let (e, l) = (b.e, b.l);
+    let (mut t, mut p) = ([f64::INFINITY, f64::NEG_INFINITY], [f64::INFINITY, f64::NEG_INFINITY]);
+    for (x, y) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
+        let (cx, cy) = (x - b.a[0], y - b.a[1]);
+        let (along, across) = ((e[0] * cx + e[1] * cy) / l, (e[0] * cy - e[1] * cx) / l);
+        t = [t[0].min(along), t[1].max(along)];
+        p = [p[0].min(across), p[1].max(across)];
+    }
+    t[1] >= -margin && t[0] <= l + margin && p[1] >= -b.rad - margin && p[0] <= b.rad + margin
+}
+
+/// The nodes a bridge reaches: the box of its strip (the segment widened by `rad` across it,
+/// so by `rad · |e_x| / l` in y and `rad · |e_y| / l` in x), a node wider on each side.
+fn bridge_box(b: &BridgeShape, grid: &GridSpec) -> Option<NodeBox> {
+    let (hx, hy) = (
+        b.rad * b.e[1].abs() / b.l + grid.dx,
+        b.rad * b.e[0].abs() / b.l + grid.dx,
+    );
+    let rows = node_span(b.a[1].min(b.b[1]) - hy, b.a[1].max(b.b[1]) + hy, grid.dx, grid.ny)?;
+    let cols = node_span(b.a[0].min(b.b[0]) - hx, b.a[0].max(b.b[0]) + hx, grid.dx, grid.nx)?;
+    Some((rows, cols))
 }
 
 /// The splat field plus what it cost.
@@ -501,6 +693,59 @@ impl Window {
             }
         }
     }
+
+    /// `node = min(node, |perp| + (t·dv + va))` on the window's nodes of the box `bx` whose
+    /// projection onto the bridge's segment lies on it (`0 ≤ t ≤ 1`): one bridge's splat.
+    /// Each row is swept only over the columns where the segment's strip of half-width `rad`
+    /// can lie (found in f64, a node wider on each side: a superset of where the term, in f32,
+    /// can lower a node); the test is branch-free as for the discs, and every node gets the
+    /// same arithmetic in any window.
+    #[inline]
+    fn bridge(&mut self, b: &BridgeShape, dx: f64, ((ja, jb), (ia, ib)): NodeBox) {
+        let (ja, jb) = (ja.max(self.j0), jb.min(self.j1));
+        let (ia, ib) = (ia.max(self.i0), ib.min(self.i0 + self.width - 1));
+        if ja > jb || ia > ib {
+            return;
+        }
+        let stride = Self::stride(self.width);
+        let (dxf, inv_dx) = (dx as f32, 1.0 / dx);
+        let (vdx, vpx) = (f32x8::splat(dxf), f32x8::splat(b.px));
+        let (vat, vap, vdv, vva) = (
+            f32x8::splat(b.at),
+            f32x8::splat(b.ap),
+            f32x8::splat(b.dv),
+            f32x8::splat(b.va),
+        );
+        let (zero, one) = (f32x8::splat(0.0), f32x8::splat(1.0));
+        let last = f32x8::splat(ib as f32);
+        let lanes = f32x8::from([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
+        for j in ja..=jb {
+            let (lo, hi) = b.row_span(j as f64 * dx - b.a[1]);
+            // The row's columns, a node wider on each side: truncations of values clamped at
+            // the box's first column (floors there; a floor only widens the low end).
+            let c0 = ((b.a[0] + lo) * inv_dx - 1.0).max(ia as f64);
+            let c1 = ((b.a[0] + hi) * inv_dx + 1.0).min(ib as f64);
+            if c0 > c1 {
+                continue;
+            }
+            let (c0, c1) = (c0 as usize, c1 as usize);
+            let ddy = j as f32 * dxf - b.py;
+            let (vtr, vpr) = (f32x8::splat(b.bt * ddy), f32x8::splat(b.bp * ddy));
+            let row = &mut self.buf[(j - self.j0) * stride..];
+            for ii in (c0..=c1).step_by(LANES) {
+                let c: &mut [f32; LANES] = (&mut row[ii - self.i0..ii - self.i0 + LANES])
+                    .try_into()
+                    .expect("LANES nodes");
+                let col = f32x8::splat(ii as f32) + lanes;
+                let ddx = col * vdx - vpx;
+                let t = vat * ddx + vtr;
+                let term = (vpr - vap * ddx).abs() + (t * vdv + vva);
+                let old = f32x8::from(*c);
+                let lower = col.cmp_le(last) & t.cmp_ge(zero) & t.cmp_le(one) & term.cmp_lt(old);
+                *c = lower.blend(term, old).to_array();
+            }
+        }
+    }
 }
 
 /// `φ(x) = min(band, min_i (|x − x_i| + value_i))` on `grid` (values in metres, the
@@ -550,10 +795,27 @@ pub(crate) fn splat_grid_checked(
             }
         }
     }
+    let bridges: Vec<(BridgeShape, NodeBox)> = bridges(positions, value, &settings)
+        .par_iter()
+        .filter_map(|&ij| {
+            let b = bridge_shape(positions, value, &settings, grid.origin, ij);
+            bridge_box(&b, &grid).map(|bx| (b, bx))
+        })
+        .collect();
+    let mut spans: Vec<Vec<u32>> = vec![Vec::new(); n_strips];
+    for (k, (_, ((j0, j1), _))) in bridges.iter().enumerate() {
+        for s in j0 / STRIP..=j1 / STRIP {
+            spans[s].push(k as u32);
+        }
+    }
     let mut field = vec![settings.band; nx * ny];
     field.par_chunks_mut(STRIP * nx).enumerate().for_each(|(s, rows)| {
         let j0 = s * STRIP;
         let mut w = Window::new(j0, j0 + rows.len() / nx - 1, 0, nx, settings.band);
+        for &k in &spans[s] {
+            let (b, bx) = &bridges[k as usize];
+            w.bridge(b, dx, *bx);
+        }
         for &i in &members[count[s] as usize..count[s + 1] as usize] {
             let (p, v) = (positions[i as usize], value[i as usize]);
             let b = boxes[i as usize].expect("bucketed particles have a box");
@@ -570,6 +832,25 @@ pub(crate) fn splat_grid_checked(
     });
     let gated = value.iter().filter(|v| **v >= -settings.gate).count();
     Splat { field, gated }
+}
+
+/// `(bucket, item)` pairs, chunk by chunk, bucketed by a stable counting sort: the start of
+/// each of `n` buckets (and the end) and their items in order.
+fn bucket(pairs: &[Vec<(u32, u32)>], n: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut start = vec![0u32; n + 1];
+    for &(t, _) in pairs.iter().flatten() {
+        start[t as usize + 1] += 1;
+    }
+    for t in 0..n {
+        start[t + 1] += start[t];
+    }
+    let mut members = vec![0u32; start[n] as usize];
+    let mut cursor = start.clone();
+    for &(t, i) in pairs.iter().flatten() {
+        members[cursor[t as usize] as usize] = i;
+        cursor[t as usize] += 1;
+    }
+    (start, members)
 }
 
 /// The splat's isolines plus what they cost.
@@ -589,8 +870,8 @@ pub struct SplatIsolines {
 const PICK_CHUNK: usize = 1 << 14;
 
 /// The isolines at `level` of [`splat_grid`]'s field, computed only on the tiles of
-/// `TILE × TILE` cells that the discs of the gated particles (value `≥ −gate`) reach: each
-/// such tile's nodes get the exact splat of every particle reaching them (equal to
+/// `TILE × TILE` cells that the discs of the gated particles (value `≥ −gate`) and the bridges
+/// reach: each such tile's nodes get the exact splat of every particle and bridge reaching them (equal to
 /// [`splat_grid`]'s), marching squares runs on its cells, and the pieces are linked through
 /// the edges the tiles share. Elsewhere the field holds the clamp `+band` or a deep
 /// particle's core (`≤ core − gate < 0`); a tile with no gated disc holds no zero crossing
@@ -663,10 +944,50 @@ pub(crate) fn splat_isolines_checked(
         })
         .collect();
     let gated = reached.iter().map(|r| r.0).sum();
+    // The bridges and the tiles their boxes reach.
+    let bridges: Vec<(BridgeShape, NodeBox)> = bridges(positions, value, &settings)
+        .par_iter()
+        .filter_map(|&ij| {
+            let b = bridge_shape(positions, value, &settings, grid.origin, ij);
+            bridge_box(&b, &grid).map(|bx| (b, bx))
+        })
+        .collect();
     let mut marked = vec![false; ntx * nty];
     for &t in reached.iter().flat_map(|r| &r.1) {
         marked[t as usize] = true;
     }
+    // (tile, bridge) for the tiles each bridge's strip meets (its box is loose across a
+    // diagonal; a node wider, so rounding cannot cut off a tile it lowers), chunk by chunk in
+    // parallel, then bucketed by tile as the particles are below.
+    let bridge_pairs: Vec<Vec<(u32, u32)>> = bridges
+        .par_chunks(BRIDGE_CHUNK)
+        .enumerate()
+        .map(|(c, bs)| {
+            let mut mine = Vec::new();
+            for (k, (b, bx)) in bs.iter().enumerate() {
+                let ((ta, tb), (sa, sb)) = tiles_of(*bx);
+                for tj in ta..=tb {
+                    for ti in sa..=sb {
+                        let tn = TileNodes::of(tj, ti, nx, ny);
+                        let rect = [
+                            tn.i0 as f64 * dx,
+                            tn.i1 as f64 * dx,
+                            tn.j0 as f64 * dx,
+                            tn.j1 as f64 * dx,
+                        ];
+                        if bridge_meets(b, rect, dx) {
+                            mine.push(((tj * ntx + ti) as u32, (c * BRIDGE_CHUNK + k) as u32));
+                        }
+                    }
+                }
+            }
+            mine
+        })
+        .collect();
+    for &(t, _) in bridge_pairs.iter().flatten() {
+        marked[t as usize] = true;
+    }
+    let (bridge_start, bridge_members) = bucket(&bridge_pairs, ntx * nty);
     // Deep particles reach `core` around themselves: those whose own tile lies more than
     // `core + dx` (in whole tiles; a node on a tile's edge is in both tiles) from every marked
     // tile are skipped on one lookup.
@@ -739,26 +1060,18 @@ pub(crate) fn splat_isolines_checked(
             mine
         })
         .collect();
-    let mut start = vec![0u32; ntx * nty + 1];
-    for &(t, _) in pairs.iter().flatten() {
-        start[t as usize + 1] += 1;
-    }
-    for t in 0..ntx * nty {
-        start[t + 1] += start[t];
-    }
-    let splats = start[ntx * nty] as usize;
-    let mut members = vec![0u32; splats];
-    let mut cursor = start.clone();
-    for &(t, i) in pairs.iter().flatten() {
-        members[cursor[t as usize] as usize] = i;
-        cursor[t as usize] += 1;
-    }
+    let (start, members) = bucket(&pairs, ntx * nty);
+    let splats = members.len();
     let tiles: Vec<usize> = (0..ntx * nty).filter(|&t| marked[t]).collect();
     let pieces: Vec<Piece> = tiles
         .par_iter()
         .map(|&t| {
             let tn = TileNodes::of(t / ntx, t % ntx, nx, ny);
             let mut w = Window::new(tn.j0, tn.j1, tn.i0, tn.width(), settings.band);
+            for &k in &bridge_members[bridge_start[t] as usize..bridge_start[t + 1] as usize] {
+                let (b, bx) = &bridges[k as usize];
+                w.bridge(b, dx, *bx);
+            }
             for &i in &members[start[t] as usize..start[t + 1] as usize] {
                 let (p, v) = (positions[i as usize], value[i as usize]);
                 let (px, py) = offset(&p);
@@ -892,6 +1205,12 @@ mod tests {
             } else {
                 assert!(normals.is_empty());
             }
+            let br = bridges(&pts, &v, &st);
+            if st.bridge.is_some() {
+                assert!(br.len() > 20, "{} bridges", br.len());
+            } else {
+                assert!(br.is_empty());
+            }
             for j in 0..grid.ny {
                 for i in 0..grid.nx {
                     // The min over the terms each particle is splatted with (module docs), in
@@ -912,6 +1231,20 @@ mod tests {
                             let v32 = *vi as f32;
                             let t = (d2.sqrt() + (v32 - m)).max(n[0] * ddx + (n[1] * ddy + v32));
                             want = want.min(t);
+                        }
+                    }
+                    for &[a, b] in &br {
+                        let (pa, pb) = (pts[a as usize], pts[b as usize]);
+                        let (px, py) = ((pa[0] - grid.origin[0]) as f32, (pa[1] - grid.origin[1]) as f32);
+                        let (ex, ey) = ((pb[0] - pa[0]) as f32, (pb[1] - pa[1]) as f32);
+                        let il2 = 1.0 / (ex * ex + ey * ey);
+                        let il = il2.sqrt();
+                        let (va, dv) = (v[a as usize] as f32, (v[b as usize] - v[a as usize]) as f32);
+                        let (ddx, ddy) = (i as f32 * dx - px, j as f32 * dx - py);
+                        let t = ex * il2 * ddx + ey * il2 * ddy;
+                        let term = (ex * il * ddy - ey * il * ddx).abs() + (t * dv + va);
+                        if (0.0..=1.0).contains(&t) {
+                            want = want.min(term);
                         }
                     }
                     let want = if want >= st.band as f32 {
@@ -999,8 +1332,15 @@ mod tests {
             }
             (above, missing as f64 * dx * dx / (d * d) / 20.0)
         };
-        let (oriented, plain) = (gaps(SplatSettings::for_spacing(d)), gaps(SplatSettings::discs(d)));
-        assert_eq!((oriented.0, plain.0), (0, 0), "inside above the line");
+        let oriented = gaps(SplatSettings {
+            bridge: None,
+            ..SplatSettings::for_spacing(d)
+        });
+        let (bridged, plain) = (gaps(SplatSettings::for_spacing(d)), gaps(SplatSettings::discs(d)));
+        assert_eq!((oriented.0, bridged.0, plain.0), (0, 0, 0), "inside above the line");
+        // Bridged (the default): the top row's neighbours d apart bridge their discs of radius
+        // d/2 up to the line itself, so nothing is left below it.
+        assert_eq!(bridged.1, 0.0, "bridged discs leave {} d² per column", bridged.1);
         // Plain: per column, the gap between the line and the second row's discs of radius
         // 1.5 d (flatter than the top row's of radius d/2): ∫ (1.5 − √(2.25 − x²)) dx over
         // |x| < ½, 0.0283 d².
@@ -1017,6 +1357,39 @@ mod tests {
             "oriented {} d² per column",
             oriented.1
         );
+    }
+
+    #[test]
+    fn a_bridge_joins_two_shallow_discs_closer_than_its_reach() {
+        // Two particles 1.4 d apart carrying −d/2 (discs of radius d/2): a bridge joins them
+        // (the field at their midpoint is −d/2, the bridge's half-width); 1.9 d apart (beyond
+        // BRIDGE) nothing does (the discs' +0.45 d there); plain discs never join. Across
+        // the bridge, 1.05 d from the midpoint: carrying −0.9 d the bridge's 0.15 d, carrying
+        // −1.1 d (deeper than BRIDGE_DEPTH) the discs' √(0.7² + 1.05²) − 1.1 = 0.162 d.
+        let d = 0.02;
+        let dx = 0.05 * d;
+        let grid = GridSpec {
+            origin: [0.0, 0.0],
+            dx,
+            ny: 61,
+            nx: 61,
+        };
+        let at = |gap: f64, v: f64, rows_up: usize, st: SplatSettings| {
+            // The midpoint on the node (20, 30).
+            let pts = [
+                [30.0 * dx - 0.5 * gap * d, 20.0 * dx],
+                [30.0 * dx + 0.5 * gap * d, 20.0 * dx],
+            ];
+            splat_grid(&pts, &[v * d; 2], st, grid).unwrap().field[(20 + rows_up) * 61 + 30] / d
+        };
+        let near = |a: f64, b: f64| (a - b).abs() < 1e-5;
+        let (bridged, plain) = (SplatSettings::for_spacing(d), SplatSettings::discs(d));
+        assert!(near(at(1.4, -0.5, 0, bridged), -0.5));
+        assert!(near(at(1.4, -0.5, 0, plain), 0.2));
+        assert!(near(at(1.9, -0.5, 0, bridged), 0.45));
+        assert!(near(at(1.4, -0.9, 21, bridged), 0.15));
+        let discs = (0.7f64.powi(2) + 1.05f64.powi(2)).sqrt() - 1.1;
+        assert!(near(at(1.4, -1.1, 21, bridged), discs));
     }
 
     /// The isolines' vertices as bit patterns, sorted (two contours of one field link the

@@ -106,8 +106,8 @@ pub fn reconstruct_grid<'py>(
 }
 
 /// A reconstruction by name: "centroid", "softmin" (with its τ, m), "splat" (the learned
-/// surface's oriented discs, its lengths from the spacing `d`, m) or "discs" (the splat with
-/// plain discs).
+/// surface's oriented and bridged discs, its lengths from the spacing `d`, m) or "discs" (the
+/// splat with plain discs and no bridges).
 pub(crate) fn method_of(name: &str, tau: f64, d: Option<f64>) -> PyResult<Method> {
     use isotrack_core::surface::SplatSettings;
     let spacing = || d.ok_or_else(|| PyValueError::new_err(format!("the {name} reconstruction needs the spacing d")));
