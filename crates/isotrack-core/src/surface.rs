@@ -53,7 +53,7 @@ use crate::error::{invalid, Result};
 use crate::features::colour_gradients;
 use crate::levelset::{self, check_positions, GridSpec, Radius};
 use crate::narrowband::{link_pieces, tile_counts, tile_piece, Piece, TileNodes, TILE};
-use crate::neighbors::{bounds, PointIndex};
+use crate::neighbors::bounds;
 use rayon::prelude::*;
 use wide::{f32x8, CmpGe, CmpLe, CmpLt};
 
@@ -354,29 +354,60 @@ const BRIDGE_CHUNK: usize = 512;
 /// `BRIDGE_MIN · unit` and less than `reach` apart (none when `st.bridge` is `None`), in the
 /// order of `a`, then of the index's slots: the bridges of the splat (module docs).
 pub(crate) fn bridges(positions: &[[f64; 2]], value: &[f64], st: &SplatSettings) -> Vec<[u32; 2]> {
-    let Some(Bridges { reach, depth }) = st.bridge else {
+    let Some(b) = st.bridge else {
         return Vec::new();
     };
-    let gated: Vec<u32> = (0..positions.len() as u32)
-        .filter(|&i| value[i as usize] >= -depth)
+    let shallow: Vec<u32> = (0..positions.len() as u32)
+        .filter(|&i| value[i as usize] >= -b.depth)
         .collect();
-    if gated.len() < 2 {
+    bridges_of(positions, &shallow, st)
+}
+
+/// [`bridges`] of the shallow particles `shallow` (ascending). They are few and spread over
+/// the whole domain, so they are found on their own cells (of side `reach`: a pair lies in
+/// neighbouring ones) sorted by key and searched by bisection, not on a grid of every cell.
+fn bridges_of(positions: &[[f64; 2]], shallow: &[u32], st: &SplatSettings) -> Vec<[u32; 2]> {
+    let Some(Bridges { reach, .. }) = st.bridge else {
+        return Vec::new();
+    };
+    if shallow.len() < 2 {
         return Vec::new();
     }
-    let at: Vec<[f64; 2]> = gated.iter().map(|&i| positions[i as usize]).collect();
-    let index = PointIndex::new(&at, reach);
-    let min2 = (BRIDGE_MIN * st.unit).powi(2);
-    let found: Vec<Vec<[u32; 2]>> = (0..gated.len())
+    let at: Vec<[f64; 2]> = shallow.iter().map(|&i| positions[i as usize]).collect();
+    let (lo, _) = bounds(&at);
+    let inv = 1.0 / reach;
+    // Cells from 1, so that a neighbour's row or column is never below 0.
+    let cell = |p: [f64; 2]| -> (u64, u64) { (((p[1] - lo[1]) * inv) as u64 + 1, ((p[0] - lo[0]) * inv) as u64 + 1) };
+    let mut keyed: Vec<(u64, u32)> = at
+        .iter()
+        .enumerate()
+        .map(|(k, &p)| {
+            let (cy, cx) = cell(p);
+            ((cy << 32) | cx, k as u32)
+        })
+        .collect();
+    keyed.sort_unstable();
+    let keys: Vec<u64> = keyed.iter().map(|&(key, _)| key).collect();
+    let (r2, min2) = (reach * reach, (BRIDGE_MIN * st.unit).powi(2));
+    let found: Vec<Vec<[u32; 2]>> = (0..at.len())
         .collect::<Vec<_>>()
         .par_chunks(BRIDGE_CHUNK)
         .map(|ks| {
-            let mut out = Vec::with_capacity(4 * ks.len());
+            let mut out = Vec::with_capacity(2 * ks.len());
             for &k in ks {
-                index.for_each_within(at[k], reach, |m, d2| {
-                    if m > k && d2 >= min2 {
-                        out.push([gated[k], gated[m]]);
+                let (q, (cy, cx)) = (at[k], cell(at[k]));
+                for y in cy - 1..=cy + 1 {
+                    let a = keys.partition_point(|&key| key < ((y << 32) | (cx - 1)));
+                    let b = keys.partition_point(|&key| key <= ((y << 32) | (cx + 1)));
+                    for &(_, m) in &keyed[a..b] {
+                        let m = m as usize;
+                        let (dx, dy) = (at[m][0] - q[0], at[m][1] - q[1]);
+                        let d2 = dx * dx + dy * dy;
+                        if m > k && d2 < r2 && d2 >= min2 {
+                            out.push([shallow[k], shallow[m]]);
+                        }
                     }
-                });
+                }
             }
             out
         })
@@ -409,6 +440,12 @@ struct BridgeShape {
     slab_t: Option<(f64, f64, f64)>,
     slab_p: Option<(f64, f64)>,
 }
+
+/// A bridge's shape and the nodes it reaches.
+type PlacedBridge = (BridgeShape, NodeBox);
+
+/// A chunk's bridges and its (tile, bridge) pairs, bridges numbered within the chunk.
+type BridgeChunk = (Vec<PlacedBridge>, Vec<(u32, u32)>);
 
 /// The shape of the bridge between particles `i` and `j` (offsets from `origin`).
 #[inline]
@@ -795,7 +832,7 @@ pub(crate) fn splat_grid_checked(
             }
         }
     }
-    let bridges: Vec<(BridgeShape, NodeBox)> = bridges(positions, value, &settings)
+    let bridges: Vec<PlacedBridge> = bridges(positions, value, &settings)
         .par_iter()
         .filter_map(|&ij| {
             let b = bridge_shape(positions, value, &settings, grid.origin, ij);
@@ -925,12 +962,16 @@ pub(crate) fn splat_isolines_checked(
     };
     let offset = |p: &[f64; 2]| (p[0] - grid.origin[0], p[1] - grid.origin[1]);
     // The gate's particles and the tiles their discs reach, chunk by chunk in parallel.
-    let reached: Vec<(usize, Vec<u32>)> = positions
+    // The gate's particles and the tiles their discs reach, and the shallow particles the
+    // bridges join, chunk by chunk in parallel.
+    let depth = settings.bridge.map_or(f64::NEG_INFINITY, |b| b.depth);
+    let reached: Vec<(usize, Vec<u32>, Vec<u32>)> = positions
         .par_chunks(PICK_CHUNK)
         .zip(value.par_chunks(PICK_CHUNK))
-        .map(|(ps, vs)| {
-            let (mut count, mut tiles) = (0, Vec::new());
-            for (p, &v) in ps.iter().zip(vs) {
+        .enumerate()
+        .map(|(c, (ps, vs))| {
+            let (mut count, mut tiles, mut shallow) = (0, Vec::new(), Vec::new());
+            for (k, (p, &v)) in ps.iter().zip(vs).enumerate() {
                 if v >= -settings.gate {
                     count += 1;
                     let (px, py) = offset(p);
@@ -939,33 +980,34 @@ pub(crate) fn splat_isolines_checked(
                         tiles.extend((ta..=tb).flat_map(|tj| (sa..=sb).map(move |ti| (tj * ntx + ti) as u32)));
                     }
                 }
+                if v >= -depth {
+                    shallow.push((c * PICK_CHUNK + k) as u32);
+                }
             }
-            (count, tiles)
+            (count, tiles, shallow)
         })
         .collect();
     let gated = reached.iter().map(|r| r.0).sum();
-    // The bridges and the tiles their boxes reach.
-    let bridges: Vec<(BridgeShape, NodeBox)> = bridges(positions, value, &settings)
-        .par_iter()
-        .filter_map(|&ij| {
-            let b = bridge_shape(positions, value, &settings, grid.origin, ij);
-            bridge_box(&b, &grid).map(|bx| (b, bx))
-        })
-        .collect();
+    let shallow: Vec<u32> = reached.iter().flat_map(|r| r.2.iter().copied()).collect();
     let mut marked = vec![false; ntx * nty];
     for &t in reached.iter().flat_map(|r| &r.1) {
         marked[t as usize] = true;
     }
-    // (tile, bridge) for the tiles each bridge's strip meets (its box is loose across a
-    // diagonal; a node wider, so rounding cannot cut off a tile it lowers), chunk by chunk in
-    // parallel, then bucketed by tile as the particles are below.
-    let bridge_pairs: Vec<Vec<(u32, u32)>> = bridges
+    // The bridges, their shapes and the tiles each one's strip meets (its box is loose across
+    // a diagonal; a node wider, so rounding cannot cut off a tile it lowers) as (tile,
+    // bridge), chunk by chunk in one parallel pass, then bucketed by tile as the particles
+    // are below.
+    let found: Vec<BridgeChunk> = bridges_of(positions, &shallow, &settings)
         .par_chunks(BRIDGE_CHUNK)
-        .enumerate()
-        .map(|(c, bs)| {
-            let mut mine = Vec::new();
-            for (k, (b, bx)) in bs.iter().enumerate() {
-                let ((ta, tb), (sa, sb)) = tiles_of(*bx);
+        .map(|ijs| {
+            let (mut shapes, mut pairs) = (Vec::with_capacity(ijs.len()), Vec::new());
+            for &ij in ijs {
+                let b = bridge_shape(positions, value, &settings, grid.origin, ij);
+                let Some(bx) = bridge_box(&b, &grid) else {
+                    continue;
+                };
+                let k = shapes.len() as u32;
+                let ((ta, tb), (sa, sb)) = tiles_of(bx);
                 for tj in ta..=tb {
                     for ti in sa..=sb {
                         let tn = TileNodes::of(tj, ti, nx, ny);
@@ -975,15 +1017,24 @@ pub(crate) fn splat_isolines_checked(
                             tn.j0 as f64 * dx,
                             tn.j1 as f64 * dx,
                         ];
-                        if bridge_meets(b, rect, dx) {
-                            mine.push(((tj * ntx + ti) as u32, (c * BRIDGE_CHUNK + k) as u32));
+                        if bridge_meets(&b, rect, dx) {
+                            pairs.push(((tj * ntx + ti) as u32, k));
                         }
                     }
                 }
+                shapes.push((b, bx));
             }
-            mine
+            (shapes, pairs)
         })
         .collect();
+    // Each chunk's bridges numbered from the count before it.
+    let mut bridges: Vec<PlacedBridge> = Vec::new();
+    let mut bridge_pairs: Vec<Vec<(u32, u32)>> = Vec::with_capacity(found.len());
+    for (shapes, pairs) in found {
+        let base = bridges.len() as u32;
+        bridge_pairs.push(pairs.into_iter().map(|(t, k)| (t, base + k)).collect());
+        bridges.extend(shapes);
+    }
     for &(t, _) in bridge_pairs.iter().flatten() {
         marked[t as usize] = true;
     }
@@ -1183,7 +1234,10 @@ mod tests {
     #[test]
     fn splat_equals_the_brute_force_min_where_it_is_exact() {
         let d = 0.02;
-        let pts = lattice_disk([0.3, 0.3], 0.1, d);
+        // In a scrambled order, so that a pair's first particle lies on either side of its
+        // second.
+        let mut pts = lattice_disk([0.3, 0.3], 0.1, d);
+        pts.sort_by_key(|p| ((p[0] / d).round() as i64 * 7919 + (p[1] / d).round() as i64 * 104_729) % 1009);
         let v: Vec<f64> = pts
             .iter()
             .enumerate()
@@ -1206,8 +1260,21 @@ mod tests {
                 assert!(normals.is_empty());
             }
             let br = bridges(&pts, &v, &st);
-            if st.bridge.is_some() {
+            if let Some(b) = st.bridge {
                 assert!(br.len() > 20, "{} bridges", br.len());
+                // Every pair of shallow particles closer than the reach, once.
+                let mut want = Vec::new();
+                for i in 0..pts.len() {
+                    for j in i + 1..pts.len() {
+                        let d2 = (pts[i][0] - pts[j][0]).powi(2) + (pts[i][1] - pts[j][1]).powi(2);
+                        if v[i] >= -b.depth && v[j] >= -b.depth && d2 < b.reach * b.reach {
+                            want.push([i as u32, j as u32]);
+                        }
+                    }
+                }
+                let mut got = br.clone();
+                got.sort_unstable();
+                assert_eq!(got, want);
             } else {
                 assert!(br.is_empty());
             }
