@@ -347,12 +347,13 @@ pub(crate) fn splat_normals(positions: &[[f64; 2]], value: &[f64], st: &SplatSet
     normals
 }
 
-/// Gated particles per parallel chunk of [`bridges`]' searches.
+/// Shallow particles per parallel chunk of [`bridges`]' searches, and bridges per chunk of the
+/// isolines' pass over their shapes and tiles.
 const BRIDGE_CHUNK: usize = 512;
 
 /// The pairs `(a, b)`, `a < b`, of shallow particles (value `≥ −depth`) at least
 /// `BRIDGE_MIN · unit` and less than `reach` apart (none when `st.bridge` is `None`), in the
-/// order of `a`, then of the index's slots: the bridges of the splat (module docs).
+/// order of `a`, then of `b`'s cell: the bridges of the splat (module docs).
 pub(crate) fn bridges(positions: &[[f64; 2]], value: &[f64], st: &SplatSettings) -> Vec<[u32; 2]> {
     let Some(b) = st.bridge else {
         return Vec::new();
@@ -652,6 +653,12 @@ struct Window {
 /// Nodes per step of a particle's splat.
 const LANES: usize = 8;
 
+/// The `LANES` buffer entries of a row from `at` (the padding keeps them within the row).
+#[inline(always)]
+fn lane_group(row: &mut [f32], at: usize) -> &mut [f32; LANES] {
+    (&mut row[at..at + LANES]).try_into().expect("LANES nodes")
+}
+
 impl Window {
     /// The nodes `(j0 ..= j1, i0 .. i0 + width)`, every one at `band`.
     fn new(j0: usize, j1: usize, i0: usize, width: usize, band: f64) -> Self {
@@ -717,9 +724,7 @@ impl Window {
             let vny = f32x8::splat(sh.normal[1] * ddy + v);
             let row = &mut self.buf[(j - self.j0) * stride..];
             for ii in (ia..=ib).step_by(LANES) {
-                let c: &mut [f32; LANES] = (&mut row[ii - self.i0..ii - self.i0 + LANES])
-                    .try_into()
-                    .expect("LANES nodes");
+                let c = lane_group(row, ii - self.i0);
                 let col = f32x8::splat(ii as f32) + lanes;
                 let ddx = col * vdx - vpx;
                 let d2 = ddx * ddx + vddy2;
@@ -770,9 +775,7 @@ impl Window {
             let (vtr, vpr) = (f32x8::splat(b.bt * ddy), f32x8::splat(b.bp * ddy));
             let row = &mut self.buf[(j - self.j0) * stride..];
             for ii in (c0..=c1).step_by(LANES) {
-                let c: &mut [f32; LANES] = (&mut row[ii - self.i0..ii - self.i0 + LANES])
-                    .try_into()
-                    .expect("LANES nodes");
+                let c = lane_group(row, ii - self.i0);
                 let col = f32x8::splat(ii as f32) + lanes;
                 let ddx = col * vdx - vpx;
                 let t = vat * ddx + vtr;
