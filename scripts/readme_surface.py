@@ -95,8 +95,8 @@ def section(src: Path, cmd: str) -> str:
               (f"validation R² ≥ 0.9 ({min(r2):.3f})", min(r2) >= 0.9)]
     met = [c for c, ok in checks if ok]
     missed = [c for c, ok in checks if not ok]
-    L += ["", f"Validation R² of s_i / d (the particles the tracker asks the model about: "
-          f"those not deep, design.md §12): {np.mean(r2):.3f} [{min(r2):.3f}–{max(r2):.3f}]. " + verdict
+    L += ["", f"Validation R² of s_i / d (the dataset's rows: the particles with a partial "
+          f"neighbourhood and those near them, design.md §12): {np.mean(r2):.3f} [{min(r2):.3f}–{max(r2):.3f}]. " + verdict
           + f"; the exact target through the same splat gives {de:.3f} d, so the model is "
           f"{dm / de:.1f}x short of what the pipeline allows.** Accuracy targets of the issue met: "
           + ("; ".join(met) or "none") + ". Missed: " + ("; ".join(missed) or "none") + ".", ""]

@@ -78,6 +78,48 @@ def test_track_draws_the_built_in_learned_surface_by_default(frame):
     assert learned < 0.2 and constant > 2 * learned, (learned, constant)
 
 
+def test_a_thin_deep_particle_is_asked_by_the_tracker_and_left_out_of_a_datasets_rows(frame, tmp_path):
+    # A particle deep in the dam break whose density drops below RHO_ASK rho0 (a void beside it)
+    # is asked whatever its neighbour count: it gets the model's value, not the clip, and so do
+    # the particles within 1.5 d of it. The dataset's rule (no densities) leaves it deep.
+    from isotrack.tracker import Frame
+
+    m = _surface_model(tmp_path / "s.safetensors")
+    p = frame.params
+    x = frame.positions.astype(np.float64)
+    nb = np.asarray(frame.neighbors, np.int32)
+    rho = np.asarray(frame.density, np.float32)
+    base = _core.asked_particles(x, nb, p.d, p.h, rho, p.rho0)
+    far = np.sqrt(((x[:, None, :] - x[None, base, :]) ** 2).sum(-1)).min(1) / p.d
+    k = int(np.argmax(far))
+    assert far[k] > 4.0
+    thin = rho.copy()
+    thin[k] = 0.97 * p.rho0
+    asked = _core.asked_particles(x, nb, p.d, p.h, thin, p.rho0)
+    near = np.sqrt(((x - x[k]) ** 2).sum(-1)) / p.d < 1.5
+    np.testing.assert_array_equal(asked, base | near)
+    counts = _core.asked_particles(x, nb, p.d, p.h)
+    assert not counts[k] and (base >= counts).all()
+    thin[k] = np.float32(0.98 * p.rho0) * np.float32(1.0001)
+    np.testing.assert_array_equal(_core.asked_particles(x, nb, p.d, p.h, thin, p.rho0), base)
+    thin[k] = 0.97 * p.rho0
+
+    def framed(density):
+        return Frame(positions=frame.positions, pressure=frame.pressure, density=density,
+                     neighbors=frame.neighbors, params=p)
+
+    tr = isotrack.Tracker(p, m)
+    before = tr.frame(framed(rho), phi=False, truth=False).phi_hat
+    after = tr.frame(framed(thin), phi=False, truth=False).phi_hat
+    assert before[k] == -_core.SURFACE_CLIP and after[k] == pytest.approx(-1.0)
+    assert after[near] == pytest.approx(-1.0)
+    # Elsewhere only the depth cap's reach (1.5 d) around the newly asked ones moves.
+    around = np.sqrt(((x - x[k]) ** 2).sum(-1)) / p.d < 3.0
+    np.testing.assert_array_equal(after[~around], before[~around])
+    with pytest.raises(ValueError, match="go together"):
+        _core.asked_particles(x, nb, p.d, p.h, thin)
+
+
 def test_target_is_the_depth_below_the_surface_in_units_of_d(frame):
     s = _target(frame)
     assert s.min() == pytest.approx(-_core.SURFACE_CLIP) and s.max() < 0
@@ -100,14 +142,15 @@ def test_a_surface_model_draws_with_the_splat_and_a_paper_model_is_refused_there
     tr = isotrack.Tracker(frame.params, m)
     assert tr.method == "splat"
     out = tr.frame(frame, phi=False, truth=False)
-    # Particles with a full fluid neighbourhood (20 at h = 2.8 d, less a margin of 2) and none
-    # but full ones within 1.5 d skip the features and the model: they carry the clip. The
+    # Particles with a full fluid neighbourhood (20 at h = 2.8 d, less a margin of 2; a density
+    # of at least 0.98 rho0) and none but full ones within 1.5 d skip the features and the model: they carry the clip. The
     # others get the model's -1, and the depth cap (a signed distance is 1-Lipschitz) lifts a
     # deep particle within 1.5 d of an asked one to -1 - r / d where that is above the splat's
     # gate (-2 d; a deeper value draws only its core).
     full = np.asarray(frame.neighbors) >= 18
     x = frame.positions.astype(np.float64)
-    deep = ~_core.asked_particles(x, np.asarray(frame.neighbors, np.int32), frame.params.d, frame.params.h)
+    deep = ~_core.asked_particles(x, np.asarray(frame.neighbors, np.int32), frame.params.d, frame.params.h,
+                                  np.asarray(frame.density, np.float32), frame.params.rho0)
     assert 0 < deep.sum() < full.sum() and not (deep & ~full).any()
     r = np.sqrt(((x[deep, None, :] - x[None, ~deep, :]) ** 2).sum(-1)).min(1) / frame.params.d
     lifted = np.where(-1.0 - r >= -2.0, -1.0 - r, -_core.SURFACE_CLIP)
@@ -145,7 +188,7 @@ def test_the_tracker_feeds_a_model_its_own_features_in_its_own_order(frame, tmp_
     X = isotrack.neighborhood_features(frame.positions, frame.density, frame.pressure, p)
     cols = [list(isotrack.INVARIANT_FEATURES).index(n) for n in names]
     asked = _core.asked_particles(frame.positions.astype(np.float64), np.asarray(frame.neighbors, np.int32),
-                                  p.d, p.h)
+                                  p.d, p.h, np.asarray(frame.density, np.float32), p.rho0)
     want = -1.0 + X[asked][:, cols].astype(np.float64) @ w
     np.testing.assert_allclose(out.phi_hat[asked], want, rtol=1e-5, atol=1e-5)
     assert np.ptp(want) > 0.5  # the columns differ: a wrong order would show

@@ -633,7 +633,8 @@ def bench_surface(model_path: Path, sizes, repeats: int) -> list[dict]:
                "learned_s": t["learned"], "zb_full_s": t["zb_full"], "zb_narrowband_s": t["zb_narrowband"],
                "band_vs_whole_field_hausdorff_d": isoline_distance(out.learned, whole_lines, p.d)[1],
                "deep_frac": 1.0 - float(np.mean(_core.asked_particles(
-                   pos, np.asarray(sim.neighbors, dtype=np.int32), p.d, p.h))),
+                   pos, np.asarray(sim.neighbors, dtype=np.int32), p.d, p.h,
+                   np.asarray(sim.density, dtype=np.float32), p.rho0))),
                "model_mean_dist_d": isoline_distance(out.learned, truth, p.d)[0],
                "exact_mean_dist_d": isoline_distance(exact, truth, p.d)[0]}
         row.update({f"{k}_s": float(np.median(v)) for k, v in stage.items() if v})

@@ -149,8 +149,10 @@ def _read_sim(path: Path) -> dict[str, Any]:
 
 
 def _surface_keep(path: Path, info: dict[str, Any]) -> np.ndarray:
-    """(F, N) bool: the particles a surface model is asked about (``_core.asked_particles``:
-    a partial fluid neighbourhood, or a full one within ``ASK_REACH`` d of a partial one)."""
+    """(F, N) bool: the particles a surface model is trained on (``_core.asked_particles``
+    without the densities: a partial fluid neighbourhood, or a full one within ``ASK_REACH`` d
+    of a partial one). The tracker also asks the thin particles (``RHO_ASK``) and those near
+    them; trained on those too, the study's models scored worse (design.md §12)."""
     from . import _core
 
     if info.get("d") is None or info.get("h") is None:
@@ -239,8 +241,9 @@ def build_dataset(
     infos = [_read_sim(p) for p in paths]
     if len(infos) > np.iinfo(np.int16).max:
         raise ValueError("too many simulation files for an int16 scene_index")
-    # The surface preset keeps only the particles the tracker asks the model about
-    # (`_core.asked_particles`; the tracker gives the others the clip).
+    # The surface preset keeps only the particles of partial neighbourhoods and those near them
+    # (`_core.asked_particles` by the counts; the tracker gives the others the clip, but
+    # for the thin ones, `_surface_keep`).
     keeps = [_surface_keep(p, info) if preset == "surface" else None for p, info in zip(paths, infos, strict=True)]
     sizes = [info["frames"] * info["n"] if k is None else int(k.sum()) for info, k in zip(infos, keeps, strict=True)]
     S = int(sum(sizes))

@@ -36,24 +36,54 @@ use crate::neighbors::PointIndex;
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// A particle whose density is below `RHO_ASK · ρ0` is asked whatever its count: a void
+/// inside the fluid (a cavity a drag or a splash leaves, a few spacings wide) thins the
+/// density of the particles around it while their counts stay full (measured: 20–23
+/// neighbours at 0.73–0.96 ρ0 around the calm pool's cavities at d = 0.014 m, where 99 % of the
+/// deep particles are at ≥ 0.996 ρ0). Left deep, their discs of the clip's radius cover the
+/// cavity's isolines. Chosen on the training scenes' frames (every 16th of the first 240,
+/// session 18's seed-0 model, isoline distance summed over the three; the rule emulated by
+/// zeroing the thin particles' counts): no density rule 0.1030 d, 0.97 0.1029, 0.98 0.1019,
+/// 0.99 0.1015 — 0.98 within 0.4 % of 0.99, which asks up to 40 % more particles on dynamic
+/// frames for it. The rule is the tracker's only: a surface dataset's rows are picked by the
+/// counts (`Thin` absent), as the shipped models were trained — trained on the thin rows too,
+/// the three seeds scored worse on all 15 test scenes × spacings (design.md §12).
+pub const RHO_ASK: f64 = 0.98;
+
+/// The frame's densities and the rest density, for the thin particles' rule ([`RHO_ASK`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Thin<'a> {
+    pub density: &'a [f32],
+    pub rho0: f64,
+}
+
 /// Which particles a surface model is asked about (the rest are deep and carry the clip
-/// `−S_CLIP`): those with a partial fluid neighbourhood (`N < lattice count − DEEP_MARGIN`
-/// at support `h`; `neighbors` are the frame's counts) and those within `ASK_REACH · d` of
-/// one. The same rule picks a surface dataset's rows (`dataset --preset surface`).
-pub fn asked_particles(pos: &[[f64; 2]], neighbors: &[i32], d: f64, h: f64) -> Result<Vec<bool>> {
-    check_neighbors(pos.len(), neighbors, d, h)?;
+/// `−S_CLIP`): those with a partial fluid neighbourhood (`N < lattice count − DEEP_MARGIN` at
+/// support `h`, `neighbors` the frame's counts; with `thin`, also a density below `RHO_ASK ·
+/// ρ0`) and those within `ASK_REACH · d` of one. The tracker's rule has `thin`; a surface
+/// dataset's rows (`dataset --preset surface`) are the rule without it.
+pub fn asked_particles(pos: &[[f64; 2]], neighbors: &[i32], thin: Option<Thin>, d: f64, h: f64) -> Result<Vec<bool>> {
+    check_neighbors(pos.len(), neighbors, thin, d, h)?;
     check_positions(pos)?;
-    let partial = partial_particles(neighbors, d, h);
+    let partial = partial_particles(neighbors, thin, d, h);
     let reach = ASK_REACH * d;
     let index = PointIndex::around(pos, reach, 1, &partial);
     Ok(asked_near(&index, pos, &partial, reach))
 }
 
-/// The particles with a partial fluid neighbourhood (`N < lattice count − DEEP_MARGIN`).
-fn partial_particles(neighbors: &[i32], d: f64, h: f64) -> Vec<u32> {
+/// The particles with a partial fluid neighbourhood: `N < lattice count − DEEP_MARGIN`, or
+/// with `thin` a density below `RHO_ASK · ρ0` (a density that is not a number counts as thin,
+/// so the features' check names its particle).
+fn partial_particles(neighbors: &[i32], thin: Option<Thin>, d: f64, h: f64) -> Vec<u32> {
     let full = lattice_count(d, h) - DEEP_MARGIN;
+    let is_thin = |i: usize| {
+        thin.is_some_and(|t| {
+            let rho = t.density[i];
+            rho.is_nan() || rho < (RHO_ASK * t.rho0) as f32
+        })
+    };
     (0..neighbors.len() as u32)
-        .filter(|&i| neighbors[i as usize] < full)
+        .filter(|&i| neighbors[i as usize] < full || is_thin(i as usize))
         .collect()
 }
 
@@ -118,8 +148,9 @@ fn asked_features_indexed(
     fp: FeatureParams,
 ) -> Result<Asked> {
     check_positions(pos)?;
-    check_neighbors(pos.len(), neighbors, fp.d, fp.h)?;
-    let partial = partial_particles(neighbors, fp.d, fp.h);
+    let thin = Some(Thin { density, rho0: fp.rho0 });
+    check_neighbors(pos.len(), neighbors, thin, fp.d, fp.h)?;
+    let partial = partial_particles(neighbors, thin, fp.d, fp.h);
     let (wide, reach) = (WIDE * fp.h, ASK_REACH * fp.d);
     let cells = (reach / (0.5 * wide)).ceil() as usize;
     let indices = |asked: Vec<bool>| -> Vec<u32> { (0..pos.len() as u32).filter(|&i| asked[i as usize]).collect() };
@@ -130,7 +161,7 @@ fn asked_features_indexed(
     } else {
         // A support so small against d (h < 0.94 d) that the asked reach spans more than two
         // of the features' cells: the asked set and the features from indices of their own.
-        let which = indices(asked_particles(pos, neighbors, fp.d, fp.h)?);
+        let which = indices(asked_particles(pos, neighbors, thin, fp.d, fp.h)?);
         (PointIndex::around(pos, wide, 2, &which), which)
     };
     check_inputs(pos.len(), density, pressure, fp, Some(&which))?;
@@ -212,12 +243,23 @@ fn cap_depths(index: &PointIndex, pos: &[[f64; 2]], asked: &[u32], s: &mut [f64]
 }
 
 /// One neighbour count per particle, and a spacing and support that are positive lengths.
-fn check_neighbors(n: usize, neighbors: &[i32], d: f64, h: f64) -> Result<()> {
+fn check_neighbors(n: usize, neighbors: &[i32], thin: Option<Thin>, d: f64, h: f64) -> Result<()> {
     if neighbors.len() != n {
         return Err(invalid(format!(
             "{} neighbour counts for {n} particles",
             neighbors.len()
         )));
+    }
+    if let Some(Thin { density, rho0 }) = thin {
+        if density.len() != n {
+            return Err(invalid(format!(
+                "density ({}) needs one value per particle ({n})",
+                density.len()
+            )));
+        }
+        if !(rho0.is_finite() && rho0 > 0.0) {
+            return Err(invalid(format!("rho0 must be positive and finite, got {rho0}")));
+        }
     }
     if !(d.is_finite() && d > 0.0 && h.is_finite() && h > 0.0) {
         return Err(invalid(format!(
@@ -816,7 +858,9 @@ mod tests {
                 c
             })
             .collect();
-        let asked = asked_particles(&pos, &nb, d, h).unwrap();
+        let rho0 = 1000.0;
+        let mut rho = vec![rho0 as f32; pos.len()];
+        let asked = asked_particles(&pos, &nb, Some(Thin { density: &rho, rho0 }), d, h).unwrap();
         let full = lattice_count(d, h) - DEEP_MARGIN;
         for (k, q) in pos.iter().enumerate() {
             // Distance in spacings to the nearest particle with a partial neighbourhood.
@@ -834,13 +878,71 @@ mod tests {
         // ring one spacing inside them; deep: the rest.
         let deep = asked.iter().filter(|&&a| !a).count();
         assert_eq!(deep, (nx - 6) * (ny - 6));
-        assert!(asked_particles(&pos, &nb[1..], d, h)
+        // A deep particle thinned below RHO_ASK (a void beside it) is partial whatever its
+        // count: it and the particles within ASK_REACH of it are asked; at RHO_ASK it is not.
+        // A density that is not a number counts as thin.
+        let mid = (ny / 2) * nx + nx / 2;
+        assert!(!asked[mid] && nb[mid] >= full);
+        rho[mid] = (RHO_ASK * rho0) as f32;
+        assert_eq!(
+            asked_particles(&pos, &nb, Some(Thin { density: &rho, rho0 }), d, h).unwrap(),
+            asked
+        );
+        rho[mid] = 0.97 * rho0 as f32;
+        let thin = asked_particles(&pos, &nb, Some(Thin { density: &rho, rho0 }), d, h).unwrap();
+        for (k, q) in pos.iter().enumerate() {
+            let r = ((q[0] - pos[mid][0]).powi(2) + (q[1] - pos[mid][1]).powi(2)).sqrt() / d;
+            assert_eq!(
+                thin[k],
+                asked[k] || r < ASK_REACH,
+                "particle {k}, {r} d from the thin one"
+            );
+        }
+        assert_eq!(
+            thin.iter().filter(|&&a| a).count(),
+            asked.iter().filter(|&&a| a).count() + 9
+        );
+        // Without the densities (a dataset's rows) the counts alone decide.
+        assert_eq!(asked_particles(&pos, &nb, None, d, h).unwrap(), asked);
+        rho[mid] = f32::NAN;
+        assert_eq!(
+            asked_particles(&pos, &nb, Some(Thin { density: &rho, rho0 }), d, h).unwrap(),
+            thin
+        );
+        rho[mid] = rho0 as f32;
+        assert!(asked_particles(&pos, &nb[1..], None, d, h)
             .unwrap_err()
             .to_string()
             .contains("neighbour counts"));
+        assert!(asked_particles(
+            &pos,
+            &nb,
+            Some(Thin {
+                density: &rho[1..],
+                rho0
+            }),
+            d,
+            h
+        )
+        .unwrap_err()
+        .to_string()
+        .contains("one value per particle"));
+        assert!(asked_particles(
+            &pos,
+            &nb,
+            Some(Thin {
+                density: &rho,
+                rho0: 0.0
+            }),
+            d,
+            h
+        )
+        .unwrap_err()
+        .to_string()
+        .contains("rho0"));
         let mut bad = pos.clone();
         bad[5][0] = f64::NAN;
-        assert!(asked_particles(&bad, &nb, d, h)
+        assert!(asked_particles(&bad, &nb, None, d, h)
             .unwrap_err()
             .to_string()
             .contains("particle 5"));
@@ -891,7 +993,17 @@ mod tests {
                 rho0: 1000.0,
                 k: 2000.0,
             };
-            let asked = asked_particles(&pos, &nb, d, h).unwrap();
+            let asked = asked_particles(
+                &pos,
+                &nb,
+                Some(Thin {
+                    density: &rho,
+                    rho0: fp.rho0,
+                }),
+                d,
+                h,
+            )
+            .unwrap();
             let (which, x) = asked_features(&pos, &nb, &rho, &p, fp).unwrap();
             let expected: Vec<u32> = (0..n as u32).filter(|&i| asked[i as usize]).collect();
             assert_eq!(which, expected, "h = {h}");
@@ -906,14 +1018,19 @@ mod tests {
                 let i = i as usize;
                 assert_eq!(x[r * w..(r + 1) * w], all[i * w..(i + 1) * w], "particle {i}, h = {h}");
             }
-            // Only the asked particles' density is read: a NaN deep down is no error.
+            // Only the asked particles' pressure is read: a NaN deep down is no error; a
+            // density that is not a number makes its particle asked, and named.
             let deep = (0..n).find(|&i| !asked[i]).unwrap();
+            let mut bad = p.clone();
+            bad[deep] = f32::NAN;
+            assert!(asked_features(&pos, &nb, &rho, &bad, fp).is_ok());
+            bad[which[0] as usize] = f32::NAN;
+            let e = asked_features(&pos, &nb, &rho, &bad, fp).unwrap_err().to_string();
+            assert!(e.contains(&format!("particle {}", which[0])), "{e}");
             let mut bad = rho.clone();
             bad[deep] = f32::NAN;
-            assert!(asked_features(&pos, &nb, &bad, &p, fp).is_ok());
-            bad[which[0] as usize] = f32::NAN;
             let e = asked_features(&pos, &nb, &bad, &p, fp).unwrap_err().to_string();
-            assert!(e.contains(&format!("particle {}", which[0])), "{e}");
+            assert!(e.contains(&format!("particle {deep}")), "{e}");
         }
     }
 

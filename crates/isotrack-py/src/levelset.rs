@@ -277,18 +277,39 @@ pub fn narrowband_isolines<'py>(
 }
 
 /// Which particles a surface model is asked about (bool per particle; the rest are deep):
-/// `isotrack_core::tracker::asked_particles` of positions and the frame's neighbour counts.
+/// `isotrack_core::tracker::asked_particles` of positions and the frame's neighbour counts,
+/// with the thin particles' rule when `density` and `rho0` are given (the tracker's rule;
+/// without them, a surface dataset's rows).
 #[pyfunction]
+#[pyo3(signature = (positions, neighbors, d, h, density=None, rho0=None))]
 pub fn asked_particles<'py>(
     py: Python<'py>,
     positions: PyReadonlyArray2<'py, f64>,
     neighbors: PyReadonlyArray1<'py, i32>,
     d: f64,
     h: f64,
+    density: Option<PyReadonlyArray1<'py, f32>>,
+    rho0: Option<f64>,
 ) -> PyResult<Bound<'py, PyArray1<bool>>> {
     let pts = points_view(&positions)?;
     let nb = neighbors.as_array().to_vec();
-    let out = py.detach(|| guard(|| isotrack_core::tracker::asked_particles(&pts, &nb, d, h)))?;
+    let rho = match (density, rho0) {
+        (Some(r), Some(r0)) => Some((r.as_array().to_vec(), r0)),
+        (None, None) => None,
+        _ => {
+            return Err(PyValueError::new_err(
+                "density and rho0 go together (the thin particles' rule)",
+            ))
+        }
+    };
+    let out = py.detach(|| {
+        guard(|| {
+            let thin = rho
+                .as_ref()
+                .map(|(density, rho0)| isotrack_core::tracker::Thin { density, rho0: *rho0 });
+            isotrack_core::tracker::asked_particles(&pts, &nb, thin, d, h)
+        })
+    })?;
     Ok(out.into_pyarray(py))
 }
 

@@ -232,7 +232,7 @@ class Session:
         tr = self._trackers.get(self.model_name)
         if tr is None:
             # A model trained on another solver's frames still draws (the built-in one on PBF
-            # frames: 0.063 d from the truth against 0.042 on WCSPH's, design.md §12):
+            # frames: 0.059 d from the truth against 0.041 on WCSPH's, design.md §12):
             # say so in the server's log, not as a Python warning.
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", SolverMismatchWarning)
