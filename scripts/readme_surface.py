@@ -45,7 +45,7 @@ def section(src: Path, cmd: str) -> str:
          "to the surface s_i / d → the splat (a union of discs, the outermost cut at their tangents, neighbouring shallow ones bridged) → "
          "isolines; trained on "
          + ", ".join(f"`{x}`" for x in t.get("dataset_scenes") or ["train"]) + " at "
-         "d = 0.02 m, scored on every test scene at three spacings beside the best constant and the "
+         f"d = 0.02 m, scored on every test scene at {len(s['spacings'])} spacings beside the best constant and the "
          f"exact target through the same splat ({seeds} seeds, mean [min–max]; every "
          f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames). "
          "This is the surface step of `isotrack reproduce`, run on its own; it runs the default "
@@ -63,7 +63,7 @@ def section(src: Path, cmd: str) -> str:
     dc = np.mean([mean("constant", "mean_dist_mean_d", sp) for sp in sps])
     de = np.mean([mean("exact", "mean_dist_mean_d", sp) for sp in sps])
     verdict = (f"**Learning beats the constant here: the model's isolines are {dm:.3f} d from the truth on "
-               f"average over the three spacings, {dc / dm:.1f}x closer than the best constant ({dc:.3f} d)"
+               f"average over the {len(sps)} spacings, {dc / dm:.1f}x closer than the best constant ({dc:.3f} d)"
                if dm < dc else
                f"**Learning does not beat the constant: the model's isolines are {dm:.3f} d from the truth, "
                f"the best constant's {dc:.3f} d")

@@ -1,6 +1,6 @@
 """The learned-surface study (design.md §12): the new pipeline — invariant features →
 ``s_i / d`` → the splat → isolines — trained on the training scenes at one spacing and scored
-on every test scene at three spacings, beside its baselines through the same pipeline:
+on every test scene at five spacings (0.5x to 1.5x the training one), beside its baselines through the same pipeline:
 
 * ``constant``: the best constant ``s`` (mean target, offset fitted as the model's);
 * ``exact``: the true ``s_i / d`` (what a perfect model would give);
@@ -25,8 +25,9 @@ from .baselines import CONSTANT, EXACT
 from .scenes import TEST_SCENES, TRAIN_SCENES, scene_text
 from .tracker import SolverMismatchWarning
 
-#: The spacings every test scene is scored at (m): 0.7x, 1x and 1.4x the training spacing.
-SPACINGS = (0.014, 0.02, 0.028)
+#: The spacings every test scene is scored at (m): 0.5x, 0.7x, 1x, 1.4x and 1.5x the training
+#: spacing (the issue's "0.5x–1.5x": its ends, and three inside).
+SPACINGS = (0.01, 0.014, 0.02, 0.028, 0.03)
 MODEL = "surface"
 #: The prefix of the rows drawn with the splat's plain discs (method "discs") instead of its
 #: oriented and bridged ones: the same predictions, what those buy (design.md §12).
