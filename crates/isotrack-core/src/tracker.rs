@@ -76,12 +76,8 @@ pub fn asked_particles(pos: &[[f64; 2]], neighbors: &[i32], thin: Option<Thin>, 
 /// so the features' check names its particle).
 fn partial_particles(neighbors: &[i32], thin: Option<Thin>, d: f64, h: f64) -> Vec<u32> {
     let full = lattice_count(d, h) - DEEP_MARGIN;
-    let is_thin = |i: usize| {
-        thin.is_some_and(|t| {
-            let rho = t.density[i];
-            rho.is_nan() || rho < (RHO_ASK * t.rho0) as f32
-        })
-    };
+    let below = thin.map(|t| (t.density, (RHO_ASK * t.rho0) as f32));
+    let is_thin = |i: usize| below.is_some_and(|(rho, below)| rho[i].is_nan() || rho[i] < below);
     (0..neighbors.len() as u32)
         .filter(|&i| neighbors[i as usize] < full || is_thin(i as usize))
         .collect()
