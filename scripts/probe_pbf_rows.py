@@ -6,7 +6,7 @@ position-based-fluid frames (the viewer's solver) beside the WCSPH ones it is tr
 
 RUNS is a surface study's runs folder (`<out>/surface/runs`: the three training runs, the
 `d0.02` and `pbf` test runs). The three training scenes are simulated here with PBF (600
-frames, d = 0.02 m, into RUNS/pbf_train). Per seed, two quick fits of the proposed net as
+frames, d = 0.02 m, into RUNS/pbf_train). Per seed, three quick fits of the proposed net as
 `scripts/probe_wall_distance.py` fits them (the same rows' rule, loss, schedule and steps):
 one on the WCSPH rows (every 6th of the first 600 frames of each training run), one on those
 and the PBF runs' rows alike, and as a control for the count of rows one on the WCSPH rows of
