@@ -1,6 +1,6 @@
 """A probe, not part of the product: would the learned surface gain from training rows of
 position-based-fluid frames (the viewer's solver) beside the WCSPH ones it is trained on?
-(design.md §12, "Noticed".)
+(design.md §12, its "Measured" paragraph.)
 
     python scripts/probe_pbf_rows.py RUNS [--steps 6000] [--seeds 0,1] [--other DIR]
 
@@ -10,9 +10,9 @@ frames, d = 0.02 m, into RUNS/pbf_train). Per seed, three quick fits of the prop
 `scripts/probe_wall_distance.py` fits them (the same rows' rule, loss, schedule and steps):
 one on the WCSPH rows (every 6th of the first 600 frames of each training run), one on those
 and the PBF runs' rows alike, and as a control for the count of rows one on the WCSPH rows of
-every 3rd frame (about as many as the two solvers' together); each scored through the splat on the five PBF test runs and
-three WCSPH runs at d = 0.02 m (every 8th of the first 240 frames), and on every `*_pbf.h5` in
-`--other` when given. Prints the mean isoline distance (d) per run.
+every 3rd frame (about as many as the two solvers' together); each scored through the splat on
+the five PBF test runs and three WCSPH runs at d = 0.02 m (every 8th of the first 240 frames),
+and on every `*_pbf.h5` in `--other` when given. Prints the mean isoline distance (d) per run.
 """
 
 from __future__ import annotations

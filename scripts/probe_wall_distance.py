@@ -1,5 +1,5 @@
 """A probe, not part of the product: would the distance to the nearest wall help the learned
-surface? (design.md §12, "Noticed": thin films against walls look like free surfaces.)
+surface? (design.md §12, its "Measured" paragraph: thin films against walls look like free surfaces.)
 
     python scripts/probe_wall_distance.py RUNS OTHER [--steps 6000] [--seed 0]
 
