@@ -44,12 +44,13 @@ def section(src: Path, cmd: str) -> str:
          f"{t.get('schedule')}, loss weighted toward the surface) → each particle's signed distance "
          "to the surface s_i / d → the splat (a union of discs, the outermost cut at their tangents, neighbouring shallow ones bridged) → "
          "isolines; trained on "
-         + ", ".join(f"`{x}`" for x in t.get("dataset_scenes") or ["train"]) + " at "
-         f"d = 0.02 m, scored on every test scene at {len(s['spacings'])} spacings beside the best constant and the "
+         + ", ".join(f"`{x}`" for x in dict.fromkeys(t.get("dataset_scenes") or ["train"])) + " at "
+         f"d = 0.02 m ({trained_on(t)} frames), scored on every test scene at {len(s['spacings'])} spacings "
+         "(WCSPH) beside the best constant and the "
          f"exact target through the same splat ({seeds} seeds, mean [min–max]; every "
          f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames). "
          "This is the surface step of `isotrack reproduce`, run on its own; it runs the default "
-         "physics (Wendland kernels, WCSPH). Details: [design.md §12](docs/design.md), the tables per scene in "
+         "physics (Wendland kernels). Details: [design.md §12](docs/design.md), the tables per scene in "
          f"[{src.as_posix()}/summary.md]({src.as_posix()}/summary.md).", "",
          "| d (m) | isoline distance (d): model | constant | exact | IoU: model | constant | exact |",
          "|---|---|---|---|---|---|---|"]
@@ -102,13 +103,31 @@ def section(src: Path, cmd: str) -> str:
           + ("; ".join(met) or "none") + ". Missed: " + ("; ".join(missed) or "none") + ".", ""]
     other = s.get("other_solver_rows") or []
     if other:
-        solver, sp = other[0]["solver"], other[0]["spacing"]
-        om = np.mean([r["mean_dist_mean_d"] for r in other if r["model"].split("#")[0] == "surface"])
-        oc = np.mean([r["mean_dist_mean_d"] for r in other if r["model"] == "constant"])
-        L += [f"On {solver.upper()} frames (the viewer's solver) at d = {sp:g} m the same WCSPH-trained model's "
-              f"isolines are {om:.3f} d from the truth (WCSPH frames: {np.mean(per_seed('mean_dist_mean_d', sp)):.3f} "
-              f"d; the constant {oc:.3f} d).", ""]
+        solver = other[0]["solver"].upper()
+        sps_o = sorted({r["spacing"] for r in other})
+
+        def on(model, metric, sp, rs=other):
+            return float(np.mean([r[metric] for r in rs if r["spacing"] == sp
+                                  and (r["model"] == model or model == "surface" and r["model"].startswith("surface#"))]))
+
+        def each(model, metric, fmt=".3f"):
+            return " / ".join(f"{on(model, metric, sp):{fmt}}" for sp in sps_o)
+        o_cases = sorted({(r["spacing"], r["scene"]) for r in other})
+        o_gain = min(on("constant", "mean_dist_mean_d", sp, [r for r in other if r["scene"] == sc])
+                     / on("surface", "mean_dist_mean_d", sp, [r for r in other if r["scene"] == sc])
+                     for sp, sc in o_cases)
+        wc = " / ".join(f"{np.mean(per_seed('mean_dist_mean_d', sp)):.3f}" for sp in sps_o)
+        L += [f"On {solver} frames (the viewer's solver), the same model at d = "
+              + " / ".join(f"{sp:g}" for sp in sps_o) + f" m: isolines {each('surface', 'mean_dist_mean_d')} d from "
+              f"the truth (WCSPH frames {wc}; "
+              f"the constant {each('constant', 'mean_dist_mean_d')}, the exact target {each('exact', 'mean_dist_mean_d')}), "
+              f"IoU {each('surface', 'iou_mean')}; at least {o_gain:.1f}x closer than the constant on every scene.", ""]
     return "\n".join(L) + "\n"
+
+
+def trained_on(t: dict) -> str:
+    """The solvers of the model's training frames (models from before they were recorded: WCSPH)."""
+    return " and ".join(x.upper() for x in dict.fromkeys(t.get("dataset_solvers") or ["wcsph"]))
 
 
 def main(argv: list[str]) -> int:

@@ -135,16 +135,20 @@ def test_tiny_reproduce_produces_every_artifact(tmp_path):
         for s in isotrack.scenes.TEST_SCENES:
             assert {(sp, s, m) for m in ("constant", "exact", "surface#0", "surface#1", "surface#2")} <= got
     assert len(surf["r2_validation"]) == 3 and all(np.isfinite(surf["r2_validation"]))
-    # ... and the same models on PBF frames (the viewer's solver) at the training spacing.
+    # ... and the same models on PBF frames (the viewer's solver) at three spacings.
     other = {(r["solver"], r["spacing"], r["scene"], r["model"]) for r in surf["other_solver_rows"]}
-    assert {("pbf", 0.02, s, m) for s in isotrack.scenes.TEST_SCENES
+    assert {("pbf", sp, s, m) for sp in (0.014, 0.02, 0.028) for s in isotrack.scenes.TEST_SCENES
             for m in ("constant", "exact", "surface#0", "surface#1", "surface#2")} <= other
-    assert "## On PBF frames (the viewer's solver), d = 0.02 m" in md
+    assert "## On PBF frames (the viewer's solver), d = 0.014, 0.02, 0.028 m" in md
     model = isotrack.load_model(tmp_path / "surface" / "models" / "surface.safetensors")
     assert (model.target, model.feature_set) == ("surface_distance", "invariant")
-    # It trains on every training scene and on no test scene.
+    # It trains on every training scene of both solvers and on no test scene, and so meets the
+    # viewer's PBF frames without a warning.
     with h5py.File(tmp_path / "surface" / "data" / "train.h5") as f:
-        assert json.loads(f.attrs["scenes"]) == list(isotrack.scenes.TRAIN_SCENES)
+        assert json.loads(f.attrs["scenes"]) == list(isotrack.scenes.TRAIN_SCENES) * 2
+        assert json.loads(f.attrs["solvers"]) == ["wcsph"] * 3 + ["pbf"] * 3
+    assert isotrack.tracker.model_solvers(model) == ["pbf", "wcsph"]
+    assert "(WCSPH and PBF frames)" in md
     assert "The learned surface" in md
     # A second run resumes: nothing is redone and the report is rewritten.
     r2 = run_cli("reproduce", "--tiny", "--out", tmp_path, "--quiet", "--device", "cpu")

@@ -574,9 +574,10 @@ def test_isotrack_view_runs_pbf_unless_told_otherwise():
     assert inspect.signature(server.serve).parameters["solver"].default == "pbf"
 
 
-def test_isotrack_view_starts_with_the_built_in_learned_surface(caplog):
-    # `isotrack view` draws the built-in model unless told another or 'none'; under PBF (the
-    # viewer's solver) a WCSPH-trained model is noted in the server's log, not warned about.
+def test_isotrack_view_starts_with_the_built_in_learned_surface(caplog, tmp_path):
+    # `isotrack view` draws the built-in model unless told another or 'none'. It was trained on
+    # both solvers' frames, so it meets PBF's (the viewer's solver) without a note; a
+    # WCSPH-trained model is noted in the server's log, not warned about.
     import asyncio
     import logging
 
@@ -588,17 +589,25 @@ def test_isotrack_view_starts_with_the_built_in_learned_surface(caplog):
         assert server.model_arg(ap.parse_args([cmd]).model) == isotrack.DEFAULT_MODEL
         assert server.model_arg(ap.parse_args([cmd, "--model", "none"]).model) is None
         assert server.model_arg(ap.parse_args([cmd, "--model", "m.safetensors"]).model) == Path("m.safetensors")
-    cat = server.Catalog("dam_break", server.model_arg("default"), None, 0.05, solver="pbf")
-    loop = asyncio.new_event_loop()
-    try:
-        s = server.Session(cat, loop)
-        s._load_scene()
-        with caplog.at_level(logging.WARNING, logger="isotrack.viewer"):
-            f = protocol.decode_frame(s._frame(0.0))
-    finally:
-        loop.close()
+    def first_frame(model):
+        cat = server.Catalog("dam_break", model, None, 0.05, solver="pbf")
+        loop = asyncio.new_event_loop()
+        caplog.clear()
+        try:
+            with caplog.at_level(logging.WARNING, logger="isotrack.viewer"):
+                s = server.Session(cat, loop)
+                s._load_scene()
+                f = protocol.decode_frame(s._frame(0.0))
+        finally:
+            loop.close()
+        noted = any("trained on frames of the wcsph solver" in r.getMessage() for r in caplog.records)
+        return cat, f, noted
+
+    cat, f, noted = first_frame(server.model_arg("default"))
     assert cat.start_model == "surface" and f.flags & protocol.FLAG_HAS_MODEL and f.learned_lines
-    assert any("trained on frames of the wcsph solver" in r.getMessage() for r in caplog.records)
+    assert not noted
+    _, f, noted = first_frame(save_random_model(tmp_path / "wcsph.safetensors"))
+    assert f.flags & protocol.FLAG_HAS_MODEL and noted
 
 
 def test_a_surface_model_streams_frames_with_its_isolines_in_metres():

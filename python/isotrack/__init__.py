@@ -285,8 +285,8 @@ def load_model(path: str | Path) -> Model:
 
 #: The built-in model (design.md §12): the learned surface — twelve invariant features →
 #: s_i / d → the splat — the full study's seed-0 model (docs/results/full/surface/models/
-#: surface.safetensors, byte for byte; a test keeps the two equal), trained on the `train`
-#: scene's WCSPH frames at d = 0.02 m and usable at any spacing.
+#: surface.safetensors, byte for byte; a test keeps the two equal), trained on the training
+#: scenes' WCSPH and PBF frames at d = 0.02 m and usable at any spacing.
 DEFAULT_MODEL = Path(__file__).parent / "data" / "surface.safetensors"
 
 

@@ -6,10 +6,11 @@ on every test scene at five spacings (0.5x to 1.5x the training one), beside its
 * ``exact``: the true ``s_i / d`` (what a perfect model would give);
 * the model over seeds (mean and min–max).
 
-It runs the default physics (Wendland kernels, WCSPH), not the paper study's Müller solver,
-and scores the same models on frames of position-based fluids (the viewer's solver) at the
-training spacing beside it; writes ``<out>/surface/``: ``summary.json``, ``summary.md`` and
-the model files.
+It runs the default physics (Wendland kernels), not the paper study's Müller solver. The
+models train on frames of both solvers the product runs, WCSPH (the default physics) and
+position-based fluids (the viewer's), and are scored on both: WCSPH runs at five spacings,
+PBF runs at three. Writes ``<out>/surface/``: ``summary.json``, ``summary.md`` and the model
+files.
 """
 
 from __future__ import annotations
@@ -32,8 +33,11 @@ MODEL = "surface"
 #: The prefix of the rows drawn with the splat's plain discs (method "discs") instead of its
 #: oriented and bridged ones: the same predictions, what those buy (design.md §12).
 DISCS = "discs:"
-#: The other solver scored (the viewer's), at the training spacing.
-OTHER_SOLVER, OTHER_SPACING = "pbf", 0.02
+#: The solvers whose runs of the training scenes the models train on (design.md §12: PBF rows
+#: beside the WCSPH ones brought the PBF test runs 13 % closer and the WCSPH ones no farther).
+TRAIN_SOLVERS = ("wcsph", "pbf")
+#: The other solver scored (the viewer's), and its spacings: 0.7x, 1x and 1.4x the training one.
+OTHER_SOLVER, OTHER_SPACINGS = "pbf", (0.014, 0.02, 0.028)
 #: The surface model trains at lr 1e-3 with the surface preset's schedule and loss
 #: (`train.PRESET_TRAINING`) for a third of the preset's MLP epochs: on the full study's data
 #: 40 such epochs (0.119 d) beat 200 at the paper's constant 1e-4 (0.122 d).
@@ -86,7 +90,8 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
     sdir = Path(out) / "surface"
     runs = sdir / "runs"
     sdir.mkdir(parents=True, exist_ok=True)
-    train_runs = [ensure_run(s, runs, train_frames(s, P), progress, kernel="wendland") for s in TRAIN_SCENES]
+    train_runs = [ensure_run(s, training_dir(runs, solver), train_frames(s, P), progress, kernel="wendland",
+                             solver=solver) for solver in TRAIN_SOLVERS for s in TRAIN_SCENES]
     data = sdir / "data" / "train.h5"
     data.parent.mkdir(exist_ok=True)
     if not (data.exists() and data.stat().st_size):
@@ -101,9 +106,13 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
         path = sdir / "models" / (f"{MODEL}.safetensors" if seed == 0 else f"seed{seed}/{MODEL}.safetensors")
         path.parent.mkdir(parents=True, exist_ok=True)
         if not (path.exists() and path.stat().st_size):
-            # Every seed at the same budget (the spread is then the seeds', not the budgets').
-            train("proposed", data, path, epochs=epochs_of(P), lr=LR, device=device, progress=progress,
-                  resume=True, seed=seed, max_samples=P.max_samples)
+            # Every seed at the same budget (the spread is then the seeds', not the budgets'):
+            # the whole cosine schedule (no early stop: the validation blocks hold a few hard
+            # frames, the training scenes' starts, whose loss swings from epoch to epoch) and the
+            # preset's rows per solver.
+            epochs = epochs_of(P)
+            train("proposed", data, path, epochs=epochs, lr=LR, device=device, progress=progress,
+                  resume=True, seed=seed, patience=epochs, max_samples=P.max_samples * len(TRAIN_SOLVERS))
         # The offset belongs to the pipeline as much as to the model (the tracker's depth cap
         # moved it), so it is fitted on every run, a trained model's included.
         pred = model_predictor(MODEL, path)
@@ -131,17 +140,7 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
                 rows.append({"spacing": spacing, **r})
             if progress:
                 print(f"   surface: {scene} at d = {spacing:g} m")
-    other_rows = []
-    for scene in TEST_SCENES:
-        run = ensure_run(scene, runs / OTHER_SOLVER, P.test_frames, progress, kernel="wendland",
-                         spacing=OTHER_SPACING, solver=OTHER_SOLVER)
-        preds = [const, exact] + seed_preds
-        with warnings.catch_warnings():  # trained on WCSPH frames, scored on these on purpose
-            warnings.simplefilter("ignore", SolverMismatchWarning)
-            for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
-                other_rows.append({"spacing": OTHER_SPACING, "solver": OTHER_SOLVER, **r})
-        if progress:
-            print(f"   surface: {scene} on {OTHER_SOLVER} frames")
+    other_rows = other_solver_rows(runs, [const, exact] + seed_preds, P, progress)
     summary = {
         "spacings": list(SPACINGS), "rows": rows, "other_solver_rows": other_rows,
         "r2_validation": [_r2(p, data) for p in models.values()],
@@ -158,6 +157,32 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
     return summary
 
 
+def training_dir(runs: Path, solver: str) -> Path:
+    """Where the training scenes' runs of `solver` are: WCSPH's in `runs` itself (as before
+    the models trained on PBF frames too), another solver's in `runs/<solver>_train`."""
+    return runs if solver == "wcsph" else runs / f"{solver}_train"
+
+
+def other_solver_rows(runs: Path, preds, P, progress: bool = True) -> list[dict]:
+    """`preds` scored on the other solver's runs of every test scene at `OTHER_SPACINGS`
+    (simulated into `runs/<solver>/d<spacing>` when missing), as the WCSPH runs are scored."""
+    from .evaluate import ensure_run, scene_metrics
+
+    rows = []
+    for spacing in OTHER_SPACINGS:
+        for scene in TEST_SCENES:
+            run = ensure_run(scene, runs / OTHER_SOLVER / f"d{spacing:g}", P.test_frames, progress,
+                             kernel="wendland", spacing=spacing, solver=OTHER_SOLVER)
+            # A model trained on WCSPH frames alone (an older study's) is scored here on purpose.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", SolverMismatchWarning)
+                for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
+                    rows.append({"spacing": spacing, "solver": OTHER_SOLVER, **r})
+            if progress:
+                print(f"   surface: {scene} on {OTHER_SOLVER} frames at d = {spacing:g} m")
+    return rows
+
+
 def _training(path: Path) -> dict:
     """What the summary states of how the model was trained: from its own file."""
     from . import load_model
@@ -165,7 +190,8 @@ def _training(path: Path) -> dict:
     m = load_model(path)
     t = json.loads(m.metadata.get("training", "{}"))
     return {"features": list(m.features),
-            **{k: t.get(k) for k in ("epochs", "lr", "schedule", "surface_weighted", "dataset_scenes")}}
+            **{k: t.get(k) for k in ("epochs", "lr", "schedule", "surface_weighted", "dataset_scenes",
+                                 "dataset_solvers")}}
 
 
 def _offset(path: Path) -> float:
@@ -191,7 +217,8 @@ def summary_markdown(s: dict) -> str:
          f"Model `{MODEL}` (the proposed arch, {len(feats)}-64-32-1, on the invariant features "
          f"{', '.join(feats)}; {t.get('epochs')} epochs, lr {t.get('lr')} {t.get('schedule')}, "
          f"{'surface-weighted' if t.get('surface_weighted') else 'plain'} loss) trained on "
-         f"{', '.join(f'`{x}`' for x in t.get('dataset_scenes') or ['train'])} at d = 0.02 m, {len(seeds)} seeds (mean [min–max]); scored on every "
+         f"{', '.join(f'`{x}`' for x in dict.fromkeys(t.get('dataset_scenes') or ['train']))} at d = 0.02 m "
+         f"({trained_on(t)} frames), {len(seeds)} seeds (mean [min–max]); scored on every "
          f"{s['frames']['scored_every']}th of the first {s['frames']['scored_of_first']} frames of each test "
          "scene, beside the best constant and the exact target through the same splat.",
          "", f"Validation R² of s_i / d: {_spread(s['r2_validation'])}.", ""]
@@ -225,21 +252,33 @@ def summary_markdown(s: dict) -> str:
         L.append("")
     other = s.get("other_solver_rows") or []
     if other:
-        solver, sp = other[0]["solver"], other[0]["spacing"]
-        L += [f"## On {solver.upper()} frames (the viewer's solver), d = {sp:g} m", "",
-              f"The same models (trained on WCSPH frames) and baselines on {solver.upper()} runs of the test "
-              "scenes, beside their WCSPH scores at the same spacing.", "",
-              "| scene | isoline distance (d): model | WCSPH | constant | exact | IoU: model | WCSPH |",
-              "|---|---|---|---|---|---|---|"]
-        for scene in sorted({r["scene"] for r in other}):
-            here = [r for r in other if r["scene"] == scene]
-            base = [r for r in rows if r["spacing"] == sp and r["scene"] == scene]
-            by = {r["model"]: r for r in here}
+        solver = other[0]["solver"].upper()
+        sps = sorted({r["spacing"] for r in other})
+        L += [f"## On {solver} frames (the viewer's solver), d = {', '.join(f'{sp:g}' for sp in sps)} m", "",
+              f"The same models (trained on {trained_on(t)} frames) and baselines on {solver} runs of the "
+              "test scenes, beside their WCSPH scores at the same spacing.", "",
+              "| d (m) | scene | isoline distance (d): model | WCSPH | constant | exact | IoU: model | WCSPH |",
+              "|---|---|---|---|---|---|---|---|"]
 
-            def mod(rs, m):
-                return _spread([r[m] for r in rs if r["model"].startswith(MODEL)])
-            L.append(f"| {scene} | {mod(here, 'mean_dist_mean_d')} | {mod(base, 'mean_dist_mean_d')} | "
-                     f"{by[CONSTANT]['mean_dist_mean_d']:.3f} | {by[EXACT]['mean_dist_mean_d']:.3f} | "
-                     f"{mod(here, 'iou_mean')} | {mod(base, 'iou_mean')} |")
+        def mod(rs, m):
+            return [r[m] for r in rs if r["model"].startswith(MODEL)]
+
+        for sp in sps:
+            for scene in sorted({r["scene"] for r in other if r["spacing"] == sp}) + ["**mean**"]:
+                def pick(rs, sp=sp, scene=scene):
+                    return [r for r in rs if r["spacing"] == sp and scene in ("**mean**", r["scene"])]
+                here, wc = pick(other), pick(rows)
+                fmt = ((lambda v: f"{np.mean(v):.3f}") if scene == "**mean**" else _spread)
+                cells = [fmt(mod(here, "mean_dist_mean_d")), fmt(mod(wc, "mean_dist_mean_d"))]
+                cells += [f"{np.mean([r['mean_dist_mean_d'] for r in here if r['model'] == b]):.3f}"
+                          for b in (CONSTANT, EXACT)]
+                cells += [fmt(mod(here, "iou_mean")), fmt(mod(wc, "iou_mean"))]
+                L.append(f"| {sp:g} | {scene} | " + " | ".join(cells) + " |")
         L.append("")
     return "\n".join(L) + "\n"
+
+
+def trained_on(t: dict) -> str:
+    """The solvers of a model's training frames, from its training summary (models from
+    before solvers were recorded: WCSPH)."""
+    return " and ".join(x.upper() for x in dict.fromkeys(t.get("dataset_solvers") or ["wcsph"]))

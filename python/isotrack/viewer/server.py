@@ -231,8 +231,8 @@ class Session:
 
         tr = self._trackers.get(self.model_name)
         if tr is None:
-            # A model trained on another solver's frames still draws (the built-in one on PBF
-            # frames: 0.059 d from the truth against 0.041 on WCSPH's, design.md §12):
+            # A model trained on another solver's frames still draws (a paper model, trained
+            # on WCSPH frames, on the viewer's PBF; the built-in one was trained on both):
             # say so in the server's log, not as a Python warning.
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", SolverMismatchWarning)
