@@ -339,11 +339,13 @@ pub(crate) fn features_with(
                     } else {
                         offsets_scalar(&index.sorted[c..s1], &index.order[c..s1], q, i as u32, away)
                     };
-                    lanes.push(Lanes {
-                        ox,
-                        oy,
-                        d2: ox * ox + oy * oy,
-                    });
+                    let d2 = ox * ox + oy * oy;
+                    // A block with no candidate within the wide support adds only zeros (±0 to
+                    // sums that start at +0, 0 to maxima of values ≥ 0): skipped, the same bits.
+                    // About half the scan's box lies outside that disc.
+                    if d2.cmp_lt(f32x4::splat(wide2)).move_mask() != 0 {
+                        lanes.push(Lanes { ox, oy, d2 });
+                    }
                 }
             }
             let [mut cnt_wide, mut nx, mut ny, mut far2] = [zero; 4];
@@ -358,6 +360,9 @@ pub(crate) fn features_with(
                 ny += gw * l.oy;
                 far2 = far2.max(in_wide.blend(l.d2, zero));
                 let in_h = r.cmp_lt(f32x4::splat(h32));
+                if in_h.move_mask() == 0 {
+                    continue; // the kernel's sums would add only ±0, as above
+                }
                 let q = r * f32x4::splat(inv_h);
                 let t = one - q;
                 let t2 = t * t;
