@@ -33,8 +33,9 @@ MODEL = "surface"
 #: The prefix of the rows drawn with the splat's plain discs (method "discs") instead of its
 #: oriented and bridged ones: the same predictions, what those buy (design.md §12).
 DISCS = "discs:"
-#: The solvers whose runs of the training scenes the models train on (design.md §12: PBF rows
-#: beside the WCSPH ones brought the PBF test runs 13 % closer and the WCSPH ones no farther).
+#: The solvers whose runs of the training scenes the models train on (design.md §12, session
+#: 21: PBF rows beside the WCSPH ones brought every PBF test run 4–12 % closer, WCSPH's within
+#: 0.001 d).
 TRAIN_SOLVERS = ("wcsph", "pbf")
 #: The other solver scored (the viewer's), and its spacings: 0.7x, 1x and 1.4x the training one.
 OTHER_SOLVER, OTHER_SPACINGS = "pbf", (0.014, 0.02, 0.028)
@@ -111,8 +112,9 @@ def surface_study(out: Path, P, progress: bool = True, device: str = "auto") -> 
             # frames, the training scenes' starts, whose loss swings from epoch to epoch) and the
             # preset's rows per solver.
             epochs = epochs_of(P)
+            cap = None if P.max_samples is None else P.max_samples * len(TRAIN_SOLVERS)
             train("proposed", data, path, epochs=epochs, lr=LR, device=device, progress=progress,
-                  resume=True, seed=seed, patience=epochs, max_samples=P.max_samples * len(TRAIN_SOLVERS))
+                  resume=True, seed=seed, patience=epochs, max_samples=cap)
         # The offset belongs to the pipeline as much as to the model (the tracker's depth cap
         # moved it), so it is fitted on every run, a trained model's included.
         pred = model_predictor(MODEL, path)
