@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from isotrack.surface_study import trained_on
 
 HEADING = "## The learned surface (the default pipeline)"
 
@@ -123,11 +124,6 @@ def section(src: Path, cmd: str) -> str:
               f"the constant {each('constant', 'mean_dist_mean_d')}, the exact target {each('exact', 'mean_dist_mean_d')}), "
               f"IoU {each('surface', 'iou_mean')}; at least {o_gain:.1f}x closer than the constant on every scene.", ""]
     return "\n".join(L) + "\n"
-
-
-def trained_on(t: dict) -> str:
-    """The solvers of the model's training frames (models from before they were recorded: WCSPH)."""
-    return " and ".join(x.upper() for x in dict.fromkeys(t.get("dataset_solvers") or ["wcsph"]))
 
 
 def main(argv: list[str]) -> int:
