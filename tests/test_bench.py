@@ -32,6 +32,8 @@ def test_bench_quick_writes_every_section(tmp_path):
                 "frame", "narrowband", "model_load", "targets"):
         assert data[key], key
     assert data["machine"]["cores_usable"] >= 1
+    for r in data["sph"]:  # the spinning team against rayon's workers, side by side
+        assert np.isfinite(r["team_vs_rayon"]) and r["team_vs_rayon"] > 0
     for path, v in _positive_numbers(data):
         assert np.isfinite(v) and v > 0, (path, v)
     assert {r["threads"] for r in data["inference"]} == {1, 2}
@@ -52,7 +54,7 @@ def test_solver_section_has_both_solvers_with_finite_positive_figures():
         ("wcsph", True), ("pbf", True), ("wcsph", True), ("pbf", True)]
     for r in rows:
         for key in ("particle_steps_per_s", "step_s", "steps_per_frame", "sim_s_per_wall_s",
-                    "frames_per_s", "mean_dt_s"):
+                    "frames_per_s", "mean_dt_s", "team_vs_rayon"):
             assert np.isfinite(r[key]) and r[key] > 0, (r["solver"], key, r[key])
     # PBF's step comes from the fluid's speed, WCSPH's from the sound speed.
     for w, p in zip(rows[::2], rows[1::2], strict=True):

@@ -80,3 +80,21 @@ def test_a_model_warns_on_frames_of_a_solver_it_was_not_trained_on(tmp_path):
         warnings.simplefilter("error")
         isotrack.Tracker(isotrack.Simulation.from_scene("dam_break", spacing=0.05).params, model)
         isotrack.Tracker(pbf.params, isotrack.constant_model(-0.01))
+
+
+@pytest.mark.parametrize("solver", ["wcsph", "pbf"])
+def test_the_spinning_team_and_rayons_workers_step_bit_for_bit_alike(solver, monkeypatch):
+    # ISOTRACK_SPIN=0 runs the step's passes on rayon instead of the spinning team
+    # (`team.rs`); the pieces differ, the results must not. 1.4k particles: six chunks, so
+    # both share the passes between threads.
+    states = []
+    for spin in ("1", "0"):
+        monkeypatch.setenv("ISOTRACK_SPIN", spin)
+        sim = isotrack.Simulation.from_scene("dam_break", solver=solver)
+        sim.set_drag(0.3, 0.2, 0.1)
+        sim.step_frame(4)
+        states.append([np.array(a) for a in (sim.positions, sim.velocities, sim.density,
+                                             sim.pressure, sim.neighbors)])
+    assert len(states[0][0]) > 1024
+    for a, b in zip(*states, strict=True):
+        assert a.tobytes() == b.tobytes()

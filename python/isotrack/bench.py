@@ -240,16 +240,38 @@ def fit_quick_model(path: Path, steps: int = 1500, frames: int = 60, seed: int =
 # --- sections ---------------------------------------------------------------------------
 
 
+#: The environment variable the core reads before each parallel pass of a step: "0" runs the
+#: passes on rayon's sleeping workers instead of the spinning team (`team.rs`).
+SPIN_ENV = "ISOTRACK_SPIN"
+
+
 def bench_sph(sizes, repeats: int) -> list[dict]:
+    """WCSPH steps of the developed dam break, with the solver's spinning team (the default)
+    and, side by side in turn, with rayon's sleeping workers (``ISOTRACK_SPIN=0``)."""
     rows = []
-    for n in sizes:
-        sim = developed(n)
-        # Several steps per call below 20k particles: a call from Python hands the work to
-        # the thread pool once, and at 1.5k that hand-off was up to half of a lone step.
-        k = max(1, 20_000 // len(sim))
-        t = timeit(lambda: sim.step(k), repeats, min_sample=0.02) / k
-        rows.append({"n": len(sim), "step_s": t, "steps_per_call": k,
-                     "particle_steps_per_s": len(sim) / t, "refined": sim.bench_refined})
+    before = os.environ.get(SPIN_ENV)
+    try:
+        for n in sizes:
+            sim = developed(n)
+            # Several steps per call below 20k particles: a call from Python hands the work
+            # to the thread pool once, and at 1.5k that hand-off was up to half of a lone step.
+            k = max(1, 20_000 // len(sim))
+
+            def steps(spin: str, sim=sim, k=k):
+                os.environ[SPIN_ENV] = spin
+                sim.step(k)
+
+            t = timeit_side_by_side({"team": lambda: steps("1"), "rayon": lambda: steps("0")},
+                                    repeats, min_sample=0.02)
+            step = t["team"] / k
+            rows.append({"n": len(sim), "step_s": step, "steps_per_call": k,
+                         "particle_steps_per_s": len(sim) / step, "refined": sim.bench_refined,
+                         "rayon_step_s": t["rayon"] / k, "team_vs_rayon": t["rayon"] / t["team"]})
+    finally:
+        if before is None:
+            os.environ.pop(SPIN_ENV, None)
+        else:
+            os.environ[SPIN_ENV] = before
     return rows
 
 
@@ -264,41 +286,62 @@ def bench_solver(sizes, repeats: int, sample_s: float = SOLVER_SAMPLE_S) -> list
     """WCSPH against PBF on the same developed dam break: both start from the state of
     `_developed_state`, take a few steps to leave it (PBF starts from WCSPH's slightly
     compressed state), then step for about ``sample_s`` per repeat. A PBF step is a substep
-    (one neighbor search and its constraint iterations)."""
+    (one neighbor search and its constraint iterations). Each repeat's sample with the
+    spinning team (the default) is followed by one on rayon's sleeping workers
+    (``ISOTRACK_SPIN=0``), so ``team_vs_rayon`` compares nearly the same flow side by side."""
     rows = []
-    for n in [n for n in sizes if n <= SOLVER_MAX]:
-        for solver in ("wcsph", "pbf"):
-            from . import Simulation
+    before = os.environ.get(SPIN_ENV)
 
-            x, v, d, k = _developed_state(n)
-            sim = Simulation.from_state("dam_break", x, v, spacing=d, solver=solver)
-            sim.step(3)
-            per_call = max(1, 20_000 // len(sim))
-            walls, sims, steps, iters = [], [], [], []
-            for _ in range(repeats):
-                s0, t0, i0 = sim.steps, sim.time, sim.solver_iterations
-                w0 = time.perf_counter()
-                while True:
-                    sim.step(per_call)
-                    w = time.perf_counter() - w0
-                    if w >= sample_s:
-                        break
-                walls.append(w)
-                steps.append(sim.steps - s0)
-                sims.append(sim.time - t0)
-                iters.append(sim.solver_iterations - i0)
-            rate = [s / w for s, w in zip(steps, walls, strict=True)]
-            j = int(np.argsort(rate)[len(rate) // 2])  # the median sample
-            dt = sims[j] / steps[j]
-            row = {"solver": solver, "n": len(sim), "refined": k,
-                   "particle_steps_per_s": len(sim) * rate[j], "step_s": 1.0 / rate[j],
-                   "mean_dt_s": dt, "steps_per_frame": sim.params.frame_dt / dt,
-                   "sim_s_per_wall_s": sims[j] / walls[j],
-                   "frames_per_s": sims[j] / walls[j] / sim.params.frame_dt}
-            if solver == "pbf":
-                row["iterations_per_step"] = iters[j] / steps[j]
-            rows.append(row)
+    def sample(sim, per_call, spin):
+        os.environ[SPIN_ENV] = spin
+        s0, t0, i0 = sim.steps, sim.time, sim.solver_iterations
+        w0 = time.perf_counter()
+        while True:
+            sim.step(per_call)
+            w = time.perf_counter() - w0
+            if w >= sample_s:
+                return w, sim.steps - s0, sim.time - t0, sim.solver_iterations - i0
+
+    try:
+        for n in [n for n in sizes if n <= SOLVER_MAX]:
+            for solver in ("wcsph", "pbf"):
+                rows.append(_solver_row(solver, n, repeats, sample))
+    finally:
+        if before is None:
+            os.environ.pop(SPIN_ENV, None)
+        else:
+            os.environ[SPIN_ENV] = before
     return rows
+
+
+def _solver_row(solver: str, n: int, repeats: int, sample) -> dict:
+    from . import Simulation
+
+    x, v, d, k = _developed_state(n)
+    sim = Simulation.from_state("dam_break", x, v, spacing=d, solver=solver)
+    sim.step(3)
+    per_call = max(1, 20_000 // len(sim))
+    walls, sims, steps, iters, ratios = [], [], [], [], []
+    for _ in range(repeats):
+        w, s, t, i = sample(sim, per_call, "1")
+        walls.append(w)
+        steps.append(s)
+        sims.append(t)
+        iters.append(i)
+        w0, s0, _, _ = sample(sim, per_call, "0")
+        ratios.append((s / w) / (s0 / w0))
+    rate = [s / w for s, w in zip(steps, walls, strict=True)]
+    j = int(np.argsort(rate)[len(rate) // 2])  # the median sample
+    dt = sims[j] / steps[j]
+    row = {"solver": solver, "n": len(sim), "refined": k,
+           "particle_steps_per_s": len(sim) * rate[j], "step_s": 1.0 / rate[j],
+           "mean_dt_s": dt, "steps_per_frame": sim.params.frame_dt / dt,
+           "sim_s_per_wall_s": sims[j] / walls[j],
+           "frames_per_s": sims[j] / walls[j] / sim.params.frame_dt}
+    if solver == "pbf":
+        row["iterations_per_step"] = iters[j] / steps[j]
+    row["team_vs_rayon"] = float(np.median(ratios))
+    return row
 
 
 def bench_zb(sizes, repeats: int, ref_max: int) -> tuple[list[dict], list[dict]]:
@@ -817,12 +860,14 @@ def targets_solver(res: dict) -> list[dict]:
 def markdown_solver(res: dict) -> list[str]:
     """The solver section as Markdown table lines."""
     L = ["| Solver (dam break) | solver | N | refined | step | steps per frame | "
-         "iterations per step | particle-steps/s | simulated s per wall s |",
-         "|---|---|---|---|---|---|---|---|---|"]
+         "iterations per step | particle-steps/s | simulated s per wall s | "
+         "spinning team / rayon |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
     L += [f"| | {r['solver']} | {r['n']} | {r['refined']}×{r['refined']} | "
           f"{_fmt(r['step_s'], 'ms')} | {r['steps_per_frame']:.3g} | "
           f"{_fmt(r.get('iterations_per_step'))} | {r['particle_steps_per_s']:.3g} | "
-          f"{r['sim_s_per_wall_s']:.3g} |" for r in res.get("solver", [])]
+          f"{r['sim_s_per_wall_s']:.3g} | {_fmt(r.get('team_vs_rayon'))} |"
+          for r in res.get("solver", [])]
     return L
 
 
@@ -846,9 +891,12 @@ def markdown(res: dict) -> str:
     L += [f"Every section runs on a dam break after {DEVELOPED_T} s of simulated time "
           f"(simulated directly up to {DEVELOP_MAX} particles; larger frames fill such a "
           "developed frame's fluid region at spacing d/k, k in the 'refined' column).", ""]
-    L += ["| SPH (dam break) | N | refined | step | particle-steps/s |", "|---|---|---|---|---|"]
+    L += ["| SPH (dam break) | N | refined | step | particle-steps/s | step, rayon's sleeping "
+          "workers | speedup of the spinning team |", "|---|---|---|---|---|---|---|"]
     L += [f"| | {r['n']} | {r.get('refined', 1)}×{r.get('refined', 1)} | "
-          f"{_fmt(r['step_s'], 'ms')} | {r['particle_steps_per_s']:.3g} |" for r in res["sph"]]
+          f"{_fmt(r['step_s'], 'ms')} | {r['particle_steps_per_s']:.3g} | "
+          f"{_fmt(r.get('rayon_step_s'), 'ms')} | {_fmt(r.get('team_vs_rayon'))} |"
+          for r in res["sph"]]
     L += [""] + markdown_solver(res)
     L += ["", "| ZB φ at particles | N | isotrack | numpy/scipy | speedup |", "|---|---|---|---|---|"]
     L += [f"| | {r['n']} | {_fmt(r['isotrack_s'], 'ms')} | "

@@ -24,7 +24,9 @@
  *  - Error messages are per thread (thread-local storage).
  *  - Work inside a call is spread over a process-wide worker pool (Rust rayon); set
  *    RAYON_NUM_THREADS before the first call to limit it (e.g. to 1 inside a game
- *    engine's own job system).
+ *    engine's own job system). The predictions' and (inside isotrack) the solver's
+ *    passes run on helper threads that spin for 0.5 ms after each pass before they
+ *    sleep; set ISOTRACK_SPIN=0 to run those passes on the rayon pool instead.
  */
 
 #ifndef ISOTRACK_H

@@ -20,6 +20,7 @@ pub mod pbf;
 pub mod scene;
 pub mod sph;
 pub mod surface;
+pub mod team;
 pub mod tracker;
 
 pub use error::{Error, Result};

@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 /// Rows per block: activations of the widest layer stay in L2.
 const BLOCK: usize = 256;
-/// Fewest rows the fused kernel splits across threads.
+/// Fewest rows the fused kernel splits across rayon's threads (without the team).
 const PAR_MIN_ROWS: usize = 4096;
 /// Most inputs the fused kernel takes: the paper's five features and the learned surface's
 /// twelve.
@@ -134,10 +134,13 @@ impl Mlp {
             let x = &x[blk * BLOCK * nin..(blk * BLOCK + out.len()) * nin];
             k.rows(x, out);
         };
-        // On the calling thread when there is little to split or no one to split with: a
-        // hand-off costs wake-ups (measured, 2 cores, 1.5k rows: 52 µs inline; 85 µs with the
-        // second half on a pool thread; far worse on a dedicated one-thread pool).
-        if out.len() < PAR_MIN_ROWS || rayon::current_num_threads() == 1 {
+        // The spinning team splits from two blocks up (1.5k rows, 2 cores: 44–58 µs against
+        // 76–85 µs inline, design.md §11). Without it (`ISOTRACK_SPIN=0`), on the calling
+        // thread when there is little to split or no one to split with: a rayon hand-off
+        // costs wake-ups (1.5k rows: 52 µs inline, 85 µs with half on a pool thread).
+        if crate::team::enabled() {
+            crate::team::for_each(out.par_chunks_mut(BLOCK).enumerate(), 1, run);
+        } else if out.len() < PAR_MIN_ROWS || rayon::current_num_threads() == 1 {
             out.chunks_mut(BLOCK).enumerate().for_each(run);
         } else {
             out.par_chunks_mut(BLOCK).enumerate().for_each(run);

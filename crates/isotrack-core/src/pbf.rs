@@ -51,6 +51,7 @@ use crate::kernels::Kernels;
 use crate::neighbors::NeighborRanges;
 use crate::scene::Params;
 use crate::sph::{scan_weighted, Kick, Simulation, WendlandForm, CHUNK, FLUID_REACH};
+use crate::team;
 use rayon::prelude::*;
 use wide::{f32x4, CmpGt, CmpLt};
 
@@ -258,11 +259,10 @@ impl Simulation {
         let pr = &self.params;
         let st = self.pbf.settings;
         let gmag = (pr.gravity[0].powi(2) + pr.gravity[1].powi(2)).sqrt();
-        let vmax = self
-            .v
-            .par_iter()
-            .map(|v| (v[0] * v[0] + v[1] * v[1]) as f64)
-            .reduce(|| 0.0, f64::max)
+        let chunk_max = |c: &[[f32; 2]]| c.iter().map(|v| (v[0] * v[0] + v[1] * v[1]) as f64).fold(0.0, f64::max);
+        let vmax = team::map_collect(self.v.par_chunks(CHUNK), 1, chunk_max)
+            .into_iter()
+            .fold(0.0, f64::max)
             .sqrt();
         let mut dt = pr.frame_dt / st.min_substeps as f64;
         // The speed the step may reach: what the particles have plus what gravity adds.
@@ -297,7 +297,8 @@ impl Simulation {
         let inv_dt = 1.0 / dt as f32;
         let p_scale = -(self.params.rho0 / (dt * dt)) as f32;
         let pbf = &mut self.pbf;
-        self.v
+        let parts = self
+            .v
             .par_iter_mut()
             .zip(self.p.par_iter_mut())
             .zip(self.x.par_iter().zip(pbf.xs.par_iter()))
@@ -307,13 +308,13 @@ impl Simulation {
                     .par_iter_mut()
                     .zip(pbf.vy.par_iter_mut())
                     .zip(pbf.rc.par_iter_mut()),
-            )
-            .for_each(|((((v, p), (x, xs)), (&l, &r)), ((vx, vy), rc))| {
-                v[0] += (x[0] - xs[0]) * inv_dt;
-                v[1] += (x[1] - xs[1]) * inv_dt;
-                *p = (p_scale * l).max(0.0);
-                (*vx, *vy, *rc) = (v[0], v[1], r);
-            });
+            );
+        team::for_each(parts, CHUNK, |((((v, p), (x, xs)), (&l, &r)), ((vx, vy), rc))| {
+            v[0] += (x[0] - xs[0]) * inv_dt;
+            v[1] += (x[1] - xs[1]) * inv_dt;
+            *p = (p_scale * l).max(0.0);
+            (*vx, *vy, *rc) = (v[0], v[1], r);
+        });
         self.pbf_xsph();
         self.project_all();
         self.time += dt;
@@ -339,43 +340,42 @@ impl Simulation {
         let eps = self.pbf.eps;
         let (x, bnd, chunks, ranges) = (&self.x, &self.boundary, &self.fl_chunks, &self.pbf.ranges);
         let (px, py) = (&self.pbf.px, &self.pbf.py);
-        let parts: Vec<f64> = self
+        let passes = self
             .rho
             .par_chunks_mut(CHUNK)
             .zip(self.pbf.lambda.par_chunks_mut(CHUNK))
             .zip(chunks.par_iter())
-            .enumerate()
-            .map(|(ci, ((rho, lam), lists))| {
-                let mut err = 0.0f64;
-                for k in 0..rho.len() {
-                    let i = ci * CHUNK + k;
-                    let xi = x[i];
-                    let (w, mut gi, g2) = lambda_sums(px, py, &ranges[i], xi, inv_h, cg);
-                    let mut wb = 0.0f32;
-                    for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
-                        let b = b as usize;
-                        let xb = bnd.x[b];
-                        let dx = [xi[0] - xb[0], xi[1] - xb[1]];
-                        let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
-                        let (t, s) = wendland(r, inv_h);
-                        wb += bnd.psi[b] * s;
-                        let f = cgb * bnd.psi[b] * t * t * t;
-                        gi[0] += f * dx[0];
-                        gi[1] += f * dx[1];
-                    }
-                    let dens = m_w * w + w_coef * wb;
-                    rho[k] = dens;
-                    let c = dens * inv_rho0 - 1.0;
-                    lam[k] = if c > 0.0 {
-                        err += c as f64;
-                        -c / (gi[0] * gi[0] + gi[1] * gi[1] + g2 + eps)
-                    } else {
-                        0.0
-                    };
+            .enumerate();
+        let parts: Vec<f64> = team::map_collect(passes, 1, |(ci, ((rho, lam), lists))| {
+            let mut err = 0.0f64;
+            for k in 0..rho.len() {
+                let i = ci * CHUNK + k;
+                let xi = x[i];
+                let (w, mut gi, g2) = lambda_sums(px, py, &ranges[i], xi, inv_h, cg);
+                let mut wb = 0.0f32;
+                for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
+                    let b = b as usize;
+                    let xb = bnd.x[b];
+                    let dx = [xi[0] - xb[0], xi[1] - xb[1]];
+                    let r = (dx[0] * dx[0] + dx[1] * dx[1]).sqrt();
+                    let (t, s) = wendland(r, inv_h);
+                    wb += bnd.psi[b] * s;
+                    let f = cgb * bnd.psi[b] * t * t * t;
+                    gi[0] += f * dx[0];
+                    gi[1] += f * dx[1];
                 }
-                err
-            })
-            .collect();
+                let dens = m_w * w + w_coef * wb;
+                rho[k] = dens;
+                let c = dens * inv_rho0 - 1.0;
+                lam[k] = if c > 0.0 {
+                    err += c as f64;
+                    -c / (gi[0] * gi[0] + gi[1] * gi[1] + g2 + eps)
+                } else {
+                    0.0
+                };
+            }
+            err
+        });
         // Chunk order, whatever the thread count.
         parts.iter().sum::<f64>() / self.x.len().max(1) as f64
     }
@@ -393,33 +393,34 @@ impl Simulation {
         };
         self.pbf.ranges.resize(n, far);
         let (x, pbf) = (&self.x, &mut self.pbf);
-        self.fl_chunks
+        let passes = self
+            .fl_chunks
             .par_iter_mut()
             .zip(pbf.xs.par_chunks_mut(CHUNK))
             .zip(pbf.ranges.par_chunks_mut(CHUNK))
             .zip(pbf.px.par_chunks_mut(CHUNK).zip(pbf.py.par_chunks_mut(CHUNK)))
             .zip(pbf.lam_sum.par_chunks_mut(CHUNK))
-            .enumerate()
-            .for_each(|(ci, ((((lists, xs), rg), (a, b)), l))| {
-                // The fluid lists are WCSPH's; none are built here, so none linger.
-                lists.fstart.clear();
-                lists.fluid.clear();
-                lists.bstart.clear();
-                lists.bnd.clear();
-                for k in 0..xs.len() {
-                    let q = x[ci * CHUNK + k];
-                    xs[k] = q;
-                    rg[k] = grid.ranges_within(q[0] as f64, q[1] as f64, FLUID_REACH);
-                    (a[k], b[k]) = (q[0], q[1]);
-                    l[k] = 0.0;
-                    lists.bstart.push(lists.bnd.len() as u32);
-                    if !bnd.is_empty() {
-                        let rb = bnd.grid.neighbor_ranges(q[0] as f64, q[1] as f64);
-                        scan_weighted::<WendlandForm>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, q, h2, inv_h);
-                    }
-                }
+            .enumerate();
+        team::for_each(passes, 1, |(ci, ((((lists, xs), rg), (a, b)), l))| {
+            // The fluid lists are WCSPH's; none are built here, so none linger.
+            lists.fstart.clear();
+            lists.fluid.clear();
+            lists.bstart.clear();
+            lists.bnd.clear();
+            for k in 0..xs.len() {
+                let q = x[ci * CHUNK + k];
+                xs[k] = q;
+                rg[k] = grid.ranges_within(q[0] as f64, q[1] as f64, FLUID_REACH);
+                (a[k], b[k]) = (q[0], q[1]);
+                l[k] = 0.0;
                 lists.bstart.push(lists.bnd.len() as u32);
-            });
+                if !bnd.is_empty() {
+                    let rb = bnd.grid.neighbor_ranges(q[0] as f64, q[1] as f64);
+                    scan_weighted::<WendlandForm>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, q, h2, inv_h);
+                }
+            }
+            lists.bstart.push(lists.bnd.len() as u32);
+        });
     }
 
     /// One Jacobi position correction from the current `λ` (all particles at once), scaled
@@ -437,7 +438,8 @@ impl Simulation {
         let cgb = inv_rho0 * c_grad;
         let (x, bnd, chunks, lam) = (&self.x, &self.boundary, &self.fl_chunks, &self.pbf.lambda);
         let (ranges, px, py) = (&self.pbf.ranges, &self.pbf.px, &self.pbf.py);
-        self.tmp2
+        let passes = self
+            .tmp2
             .par_chunks_mut(CHUNK)
             .zip(self.pbf.lam_sum.par_chunks_mut(CHUNK))
             .zip(self.pbf.px2.par_chunks_mut(CHUNK))
@@ -449,37 +451,37 @@ impl Simulation {
                     .zip(self.pbf.lam_prev.par_chunks_mut(CHUNK)),
             )
             .zip(chunks.par_iter())
-            .enumerate()
-            .for_each(|(ci, (((((out, lsum), ox), oy), (xp, lp)), lists))| {
-                for k in 0..out.len() {
-                    let i = ci * CHUNK + k;
-                    let (xi, li) = (x[i], lam[i]);
-                    let mut d = correct_sums(px, py, lam, &ranges[i], xi, li, inv_h, cg);
-                    if li != 0.0 {
-                        for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
-                            let b = b as usize;
-                            let xb = bnd.x[b];
-                            let dx = [xi[0] - xb[0], xi[1] - xb[1]];
-                            let (t, _) = wendland((dx[0] * dx[0] + dx[1] * dx[1]).sqrt(), inv_h);
-                            let f = cgb * bnd.psi[b] * t * t * t * li;
-                            d[0] += f * dx[0];
-                            d[1] += f * dx[1];
-                        }
+            .enumerate();
+        team::for_each(passes, 1, |(ci, (((((out, lsum), ox), oy), (xp, lp)), lists))| {
+            for k in 0..out.len() {
+                let i = ci * CHUNK + k;
+                let (xi, li) = (x[i], lam[i]);
+                let mut d = correct_sums(px, py, lam, &ranges[i], xi, li, inv_h, cg);
+                if li != 0.0 {
+                    for &b in &lists.bnd[lists.bstart[k] as usize..lists.bstart[k + 1] as usize] {
+                        let b = b as usize;
+                        let xb = bnd.x[b];
+                        let dx = [xi[0] - xb[0], xi[1] - xb[1]];
+                        let (t, _) = wendland((dx[0] * dx[0] + dx[1] * dx[1]).sqrt(), inv_h);
+                        let f = cgb * bnd.psi[b] * t * t * t * li;
+                        d[0] += f * dx[0];
+                        d[1] += f * dx[1];
                     }
-                    let mut q = [xi[0] + gamma * d[0], xi[1] + gamma * d[1]];
-                    let mut l = lsum[k] + gamma * li;
-                    if omega != 1.0 {
-                        let p = xp[k];
-                        q = [omega * (q[0] - p[0]) + p[0], omega * (q[1] - p[1]) + p[1]];
-                        l = omega * (l - lp[k]) + lp[k];
-                    }
-                    xp[k] = xi;
-                    lp[k] = lsum[k];
-                    out[k] = q;
-                    (ox[k], oy[k]) = (q[0], q[1]);
-                    lsum[k] = l;
                 }
-            });
+                let mut q = [xi[0] + gamma * d[0], xi[1] + gamma * d[1]];
+                let mut l = lsum[k] + gamma * li;
+                if omega != 1.0 {
+                    let p = xp[k];
+                    q = [omega * (q[0] - p[0]) + p[0], omega * (q[1] - p[1]) + p[1]];
+                    l = omega * (l - lp[k]) + lp[k];
+                }
+                xp[k] = xi;
+                lp[k] = lsum[k];
+                out[k] = q;
+                (ox[k], oy[k]) = (q[0], q[1]);
+                lsum[k] = l;
+            }
+        });
         std::mem::swap(&mut self.x, &mut self.tmp2);
         std::mem::swap(&mut self.pbf.px, &mut self.pbf.px2);
         std::mem::swap(&mut self.pbf.py, &mut self.pbf.py2);
@@ -495,19 +497,20 @@ impl Simulation {
         let cw = 2.0 * self.params.mass as f32 * kern.wendland_coef() * self.kernel_norm * c;
         let inv_h = kern.inv_h();
         let (x, v, rho, pbf) = (&self.x, &self.v, &self.rho, &self.pbf);
-        self.tmp2
+        let passes = self
+            .tmp2
             .par_chunks_mut(CHUNK)
             .zip(self.nnb.par_chunks_mut(CHUNK))
-            .enumerate()
-            .for_each(|(ci, (out, nnb))| {
-                for k in 0..out.len() {
-                    let i = ci * CHUNK + k;
-                    let vi = v[i];
-                    let (dv, n) = xsph_sums(pbf, &pbf.ranges[i], x[i], vi, rho[i], inv_h, cw);
-                    out[k] = [vi[0] + dv[0], vi[1] + dv[1]];
-                    nnb[k] = n;
-                }
-            });
+            .enumerate();
+        team::for_each(passes, 1, |(ci, (out, nnb))| {
+            for k in 0..out.len() {
+                let i = ci * CHUNK + k;
+                let vi = v[i];
+                let (dv, n) = xsph_sums(pbf, &pbf.ranges[i], x[i], vi, rho[i], inv_h, cw);
+                out[k] = [vi[0] + dv[0], vi[1] + dv[1]];
+                nnb[k] = n;
+            }
+        });
         std::mem::swap(&mut self.v, &mut self.tmp2);
     }
 }

@@ -60,6 +60,7 @@ use crate::geometry::Polygon;
 use crate::kernels::{Kernel, Kernels};
 use crate::neighbors::{CellGrid, NeighborRanges};
 use crate::scene::{DragPath, Params, Scene, Solver};
+use crate::team;
 use rayon::prelude::*;
 
 /// Particles per chunk of the neighbor-list pass (fixed, so results do not depend on the
@@ -553,16 +554,17 @@ impl Simulation {
         // Permute x, v, id and the drag flags of this step (set before the sort) into cell
         // order, in one pass.
         let (x, v, id, act) = (&self.x, &self.v, &self.id, &self.active);
-        self.tmp2
+        let parts = self
+            .tmp2
             .par_iter_mut()
             .zip(self.tmp_v.par_iter_mut())
             .zip(self.tmp_id.par_iter_mut())
             .zip(self.tmp_active.par_iter_mut())
-            .zip(self.order.par_iter())
-            .for_each(|((((xd, vd), idd), ad), &k)| {
-                let k = k as usize;
-                (*xd, *vd, *idd, *ad) = (x[k], v[k], id[k], act[k]);
-            });
+            .zip(self.order.par_iter());
+        team::for_each(parts, CHUNK, |((((xd, vd), idd), ad), &k)| {
+            let k = k as usize;
+            (*xd, *vd, *idd, *ad) = (x[k], v[k], id[k], act[k]);
+        });
         std::mem::swap(&mut self.x, &mut self.tmp2);
         std::mem::swap(&mut self.v, &mut self.tmp_v);
         std::mem::swap(&mut self.id, &mut self.tmp_id);
@@ -582,68 +584,69 @@ impl Simulation {
         let k_eos = self.params.k as f32;
         let rho0 = self.params.rho0 as f32;
         let simd = F::WENDLAND && self.simd;
-        self.fl_chunks
+        let chunks = self
+            .fl_chunks
             .par_iter_mut()
             .zip(self.rho.par_chunks_mut(CHUNK))
             .zip(self.p.par_chunks_mut(CHUNK))
             .zip(self.nnb.par_chunks_mut(CHUNK))
             .zip(self.aux.par_chunks_mut(CHUNK))
-            .enumerate()
-            .for_each(|(ci, ((((lists, rho), p), nnb), aux))| {
-                lists.fstart.clear();
-                lists.fluid.clear();
-                lists.bstart.clear();
-                lists.bnd.clear();
-                for k in 0..rho.len() {
-                    let i = ci * CHUNK + k;
-                    let xi = x[i];
-                    lists.fstart.push(lists.fluid.len() as u32);
-                    lists.bstart.push(lists.bnd.len() as u32);
-                    // Branch-free scan of the candidates: every candidate is written and the
-                    // list grows only by the accepted ones (about a third), so the loop has
-                    // no data-dependent branch to mispredict. `F::shape` sums the density
-                    // (Wendland `(1 − q)₊⁴(1 + 4q)`, poly6 `(h² − r²)₊³`); the particle
-                    // itself (r = 0) gives the self term.
-                    let rg = grid.ranges_within(xi[0] as f64, xi[1] as f64, FLUID_REACH);
-                    let (fl, w_sum) = if simd {
-                        // SAFETY: `simd` holds only where the CPU has AVX2 and POPCNT; `rg` indexes `x`.
+            .enumerate();
+        team::for_each(chunks, 1, |(ci, ((((lists, rho), p), nnb), aux))| {
+            lists.fstart.clear();
+            lists.fluid.clear();
+            lists.bstart.clear();
+            lists.bnd.clear();
+            for k in 0..rho.len() {
+                let i = ci * CHUNK + k;
+                let xi = x[i];
+                lists.fstart.push(lists.fluid.len() as u32);
+                lists.bstart.push(lists.bnd.len() as u32);
+                // Branch-free scan of the candidates: every candidate is written and the
+                // list grows only by the accepted ones (about a third), so the loop has
+                // no data-dependent branch to mispredict. `F::shape` sums the density
+                // (Wendland `(1 − q)₊⁴(1 + 4q)`, poly6 `(h² − r²)₊³`); the particle
+                // itself (r = 0) gives the self term.
+                let rg = grid.ranges_within(xi[0] as f64, xi[1] as f64, FLUID_REACH);
+                let (fl, w_sum) = if simd {
+                    // SAFETY: `simd` holds only where the CPU has AVX2 and POPCNT; `rg` indexes `x`.
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        scan_wendland_avx2(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!()
+                } else {
+                    scan::<F>(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32)
+                };
+                nnb[k] = fl;
+                let mut dens = m_w * w_sum;
+                if !bnd.is_empty() {
+                    let rb = bnd.grid.neighbor_ranges(xi[0] as f64, xi[1] as f64);
+                    // ψ_b is already a mass (ρ0·d²), so no m here.
+                    let wb = if simd {
+                        // SAFETY: as the fluid scan's; `rb` indexes `bnd.x` and `bnd.psi`.
                         #[cfg(target_arch = "x86_64")]
                         unsafe {
-                            scan_wendland_avx2(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32)
+                            scan_weighted_wendland_avx2(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h)
                         }
                         #[cfg(not(target_arch = "x86_64"))]
                         unreachable!()
                     } else {
-                        scan::<F>(&mut lists.fluid, x, &rg, xi, h2, inv_h, i as u32)
+                        scan_weighted::<F>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h)
                     };
-                    nnb[k] = fl;
-                    let mut dens = m_w * w_sum;
-                    if !bnd.is_empty() {
-                        let rb = bnd.grid.neighbor_ranges(xi[0] as f64, xi[1] as f64);
-                        // ψ_b is already a mass (ρ0·d²), so no m here.
-                        let wb = if simd {
-                            // SAFETY: as the fluid scan's; `rb` indexes `bnd.x` and `bnd.psi`.
-                            #[cfg(target_arch = "x86_64")]
-                            unsafe {
-                                scan_weighted_wendland_avx2(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h)
-                            }
-                            #[cfg(not(target_arch = "x86_64"))]
-                            unreachable!()
-                        } else {
-                            scan_weighted::<F>(&mut lists.bnd, &bnd.x, &bnd.psi, &rb, xi, h2, inv_h)
-                        };
-                        dens += w_coef * wb;
-                    }
-                    rho[k] = dens;
-                    let pk = (k_eos * (dens - rho0)).max(0.0);
-                    p[k] = pk;
-                    // p/ρ² and 1/ρ for the force pass, so its pair loop has no division.
-                    let inv = 1.0 / dens;
-                    aux[k] = PairState([xi[0], xi[1], v[i][0], v[i][1], pk * inv * inv, inv, 0.0, 0.0]);
+                    dens += w_coef * wb;
                 }
-                lists.fstart.push(lists.fluid.len() as u32);
-                lists.bstart.push(lists.bnd.len() as u32);
-            });
+                rho[k] = dens;
+                let pk = (k_eos * (dens - rho0)).max(0.0);
+                p[k] = pk;
+                // p/ρ² and 1/ρ for the force pass, so its pair loop has no division.
+                let inv = 1.0 / dens;
+                aux[k] = PairState([xi[0], xi[1], v[i][0], v[i][1], pk * inv * inv, inv, 0.0, 0.0]);
+            }
+            lists.fstart.push(lists.fluid.len() as u32);
+            lists.bstart.push(lists.bnd.len() as u32);
+        });
     }
 
     /// Accelerations (m/s²) from pressure, viscosity, boundaries and gravity; returns the
@@ -720,11 +723,9 @@ impl Simulation {
             (vmax2, amax2)
         };
         // A max, so the same whatever the chunks each thread took.
-        self.acc
-            .par_chunks_mut(CHUNK)
-            .enumerate()
-            .map(chunk_max)
-            .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)))
+        team::map_collect(self.acc.par_chunks_mut(CHUNK).enumerate(), 1, chunk_max)
+            .into_iter()
+            .fold((0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)))
     }
 
     /// The step from the CFL, force and viscous limits, given the largest `|v|²` and `|a|²`.
@@ -787,34 +788,33 @@ impl Simulation {
         let grid = &self.grid;
         let n = self.x.len();
         self.keys.resize(n, 0);
-        self.x
+        let parts = self
+            .x
             .par_iter_mut()
             .zip(self.v.par_iter_mut())
             .zip(self.acc.par_iter())
             .zip(self.active.par_iter_mut())
-            .zip(self.keys.par_iter_mut())
-            .for_each(|((((x, v), a), act), key)| {
-                *act = drag.apply(x, v);
-                let a = if forces { *a } else { g };
-                v[0] += a[0] * dt;
-                v[1] += a[1] * dt;
-                x[0] += v[0] * dt;
-                x[1] += v[1] * dt;
-                if forces {
-                    walls.project(x, v, obstacles);
-                }
-                *key = grid.cell_of(x[0] as f64, x[1] as f64) as u32;
-            });
+            .zip(self.keys.par_iter_mut());
+        team::for_each(parts, CHUNK, |((((x, v), a), act), key)| {
+            *act = drag.apply(x, v);
+            let a = if forces { *a } else { g };
+            v[0] += a[0] * dt;
+            v[1] += a[1] * dt;
+            x[0] += v[0] * dt;
+            x[1] += v[1] * dt;
+            if forces {
+                walls.project(x, v, obstacles);
+            }
+            *key = grid.cell_of(x[0] as f64, x[1] as f64) as u32;
+        });
     }
 
     /// The safety projection of every particle out of walls and obstacles (see [`Walls`]).
     pub(crate) fn project_all(&mut self) {
         let walls = Walls::of(&self.params);
         let obstacles = &self.obstacles;
-        self.x
-            .par_iter_mut()
-            .zip(self.v.par_iter_mut())
-            .for_each(|(x, v)| walls.project(x, v, obstacles));
+        let parts = self.x.par_iter_mut().zip(self.v.par_iter_mut());
+        team::for_each(parts, CHUNK, |(x, v)| walls.project(x, v, obstacles));
     }
 
     /// Copy the cell-ordered arrays into id order.
