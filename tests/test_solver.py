@@ -98,3 +98,29 @@ def test_the_spinning_team_and_rayons_workers_step_bit_for_bit_alike(solver, mon
     assert len(states[0][0]) > 1024
     for a, b in zip(*states, strict=True):
         assert a.tobytes() == b.tobytes()
+
+
+def test_simulations_stepped_from_several_threads_at_once_match_their_lone_runs():
+    # The viewer steps one simulation per client, each in its own thread: the passes of one
+    # take the spinning team while the others' run on rayon (`team.rs`), and each result
+    # must be the one it gets alone.
+    import threading
+
+    def run(solver):
+        sim = isotrack.Simulation.from_scene("dam_break", solver=solver)
+        sim.step_frame(3)
+        return np.array(sim.positions).tobytes()
+
+    solvers = ["pbf", "wcsph", "pbf", "wcsph"]
+    alone = [run(s) for s in solvers]
+    together = [None] * len(solvers)
+
+    def worker(k):
+        together[k] = run(solvers[k])
+
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(len(solvers))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert together == alone
