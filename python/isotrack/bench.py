@@ -23,6 +23,7 @@ milliseconds. Without ``--model`` a proposed model is fitted for a few seconds o
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import multiprocessing
@@ -245,12 +246,24 @@ def fit_quick_model(path: Path, steps: int = 1500, frames: int = 60, seed: int =
 SPIN_ENV = "ISOTRACK_SPIN"
 
 
+@contextlib.contextmanager
+def _spin_env_restored():
+    """Restore ``ISOTRACK_SPIN`` as it was on leaving (the sections below switch it)."""
+    before = os.environ.get(SPIN_ENV)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(SPIN_ENV, None)
+        else:
+            os.environ[SPIN_ENV] = before
+
+
 def bench_sph(sizes, repeats: int) -> list[dict]:
     """WCSPH steps of the developed dam break, with the solver's spinning team (the default)
     and, side by side in turn, with rayon's sleeping workers (``ISOTRACK_SPIN=0``)."""
     rows = []
-    before = os.environ.get(SPIN_ENV)
-    try:
+    with _spin_env_restored():
         for n in sizes:
             sim = developed(n)
             # Several steps per call below 20k particles: a call from Python hands the work
@@ -267,11 +280,6 @@ def bench_sph(sizes, repeats: int) -> list[dict]:
             rows.append({"n": len(sim), "step_s": step, "steps_per_call": k,
                          "particle_steps_per_s": len(sim) / step, "refined": sim.bench_refined,
                          "rayon_step_s": t["rayon"] / k, "team_vs_rayon": t["rayon"] / t["team"]})
-    finally:
-        if before is None:
-            os.environ.pop(SPIN_ENV, None)
-        else:
-            os.environ[SPIN_ENV] = before
     return rows
 
 
@@ -290,7 +298,6 @@ def bench_solver(sizes, repeats: int, sample_s: float = SOLVER_SAMPLE_S) -> list
     spinning team (the default) is followed by one on rayon's sleeping workers
     (``ISOTRACK_SPIN=0``), so ``team_vs_rayon`` compares nearly the same flow side by side."""
     rows = []
-    before = os.environ.get(SPIN_ENV)
 
     def sample(sim, per_call, spin):
         os.environ[SPIN_ENV] = spin
@@ -302,15 +309,10 @@ def bench_solver(sizes, repeats: int, sample_s: float = SOLVER_SAMPLE_S) -> list
             if w >= sample_s:
                 return w, sim.steps - s0, sim.time - t0, sim.solver_iterations - i0
 
-    try:
+    with _spin_env_restored():
         for n in [n for n in sizes if n <= SOLVER_MAX]:
             for solver in ("wcsph", "pbf"):
                 rows.append(_solver_row(solver, n, repeats, sample))
-    finally:
-        if before is None:
-            os.environ.pop(SPIN_ENV, None)
-        else:
-            os.environ[SPIN_ENV] = before
     return rows
 
 
