@@ -9,11 +9,11 @@ column falling over a ledge onto the floor), and two thin, splashing flows writt
 user's check (session 20): `funnel` (water draining through a V-shaped funnel) and `boulder` (a
 slab sloshing over a round boulder, origin at (10, -2)). By default the first two at d = 0.014,
 0.02 and 0.028 m with the default physics (WCSPH); session 20's check is `--scenes
-funnel,boulder --spacings 0.017,0.024 --frames 200`, once with `--solver wcsph` and once with
-`--solver pbf`. Prints, per scene and spacing, the mean isoline distance (in d) and IoU of the
+funnel,boulder --spacings 0.017,0.024 --frames 200`, once with `--solver wcsph`, once with
+`--solver pbf` (and, session 24, `--solver flip`). Prints, per scene and spacing, the mean isoline distance (in d) and IoU of the
 models (mean and min-max over the MODEL files; default: the built-in model) beside the best
 constant and the exact target through the same splat, fitted as the study fits them, over
-every 8th frame. Runs are named `<scene>_<d>.h5`, `<scene>_<d>_pbf.h5` for PBF.
+every 8th frame. Runs are named `<scene>_<d>.h5`, `<scene>_<d>_<solver>.h5` for PBF and FLIP.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import tempfile
 from pathlib import Path
 
 import isotrack
+import isotrack.scenes
 import numpy as np
 from isotrack.evaluate import constant_predictor, exact_surface_predictor, model_predictor, scene_metrics
 from isotrack.simulate import simulate_to_h5
@@ -95,7 +96,7 @@ def main(argv=None) -> int:
     ap.add_argument("models", nargs="*", type=Path, default=[isotrack.DEFAULT_MODEL])
     ap.add_argument("--scenes", default=",".join(DEFAULT_SCENES), help=f"of {', '.join(SCENES)}")
     ap.add_argument("--spacings", default=",".join(f"{d:g}" for d in SPACINGS))
-    ap.add_argument("--solver", choices=("wcsph", "pbf"), default="wcsph")
+    ap.add_argument("--solver", choices=isotrack.scenes.SOLVERS, default="wcsph")
     ap.add_argument("--frames", type=int, default=240)
     ap.add_argument("--out", type=Path, default=None, help="where the runs go (default: a temporary folder)")
     a = ap.parse_args(argv)

@@ -48,22 +48,25 @@ def test_bench_quick_writes_every_section(tmp_path):
     assert "| Target |" in bench.markdown(res)
 
 
-def test_solver_section_has_both_solvers_with_finite_positive_figures():
+def test_solver_section_has_every_solver_with_finite_positive_figures():
     rows = bench.bench_solver([300, 1500], repeats=1, sample_s=0.02)
     assert [(r["solver"], r["n"] > 0) for r in rows] == [
-        ("wcsph", True), ("pbf", True), ("wcsph", True), ("pbf", True)]
+        (s, True) for _ in range(2) for s in ("wcsph", "pbf", "flip")]
     for r in rows:
         for key in ("particle_steps_per_s", "step_s", "steps_per_frame", "sim_s_per_wall_s",
                     "frames_per_s", "mean_dt_s", "team_vs_rayon"):
             assert np.isfinite(r[key]) and r[key] > 0, (r["solver"], key, r[key])
-    # PBF's step comes from the fluid's speed, WCSPH's from the sound speed.
-    for w, p in zip(rows[::2], rows[1::2], strict=True):
-        assert p["steps_per_frame"] < w["steps_per_frame"]
+    # PBF's and FLIP's steps come from the fluid's speed, WCSPH's from the sound speed.
+    for w, p, f in zip(rows[::3], rows[1::3], rows[2::3], strict=True):
+        assert p["steps_per_frame"] < w["steps_per_frame"] and f["steps_per_frame"] < w["steps_per_frame"]
         assert p["iterations_per_step"] >= 2 and "iterations_per_step" not in w
+        assert f["iterations_per_step"] >= 0
     res = {"solver": rows}
     assert [t["target"].split(" at ")[0] for t in bench.targets_solver(res)] == [
         "PBF simulation alone >= 60 displayed frames/s",
-        "PBF simulation alone >= 30 displayed frames/s"]
+        "PBF simulation alone >= 30 displayed frames/s",
+        "FLIP simulation alone >= 60 displayed frames/s",
+        "FLIP simulation alone >= 30 displayed frames/s"]
     assert "| Solver (dam break) |" in "\n".join(bench.markdown_solver(res))
 
 

@@ -1,4 +1,5 @@
-"""`[physics] solver`: WCSPH by default, position-based fluids on request (real time)."""
+"""`[physics] solver`: WCSPH by default, position-based fluids or FLIP on request (real
+time)."""
 
 from __future__ import annotations
 
@@ -27,6 +28,27 @@ def test_default_is_wcsph_and_pbf_is_selectable_and_takes_few_steps_per_frame():
     assert not np.array_equal(w.positions, p.positions)
 
 
+def test_flip_is_selectable_takes_few_steps_per_frame_and_writes_its_pressure():
+    w = isotrack.Simulation.from_scene("dam_break")
+    f = isotrack.Simulation.from_scene("dam_break", solver="flip")
+    assert f.params.solver == "flip"
+    w.step_frame(3)
+    f.step_frame(3)
+    # One pressure projection a step, the step from the fluid's speed (and the frame).
+    assert f.steps <= 3 * 2 < w.steps / 10
+    assert f.solver_iterations > 0
+    assert np.isfinite(f.pressure).all() and (f.pressure >= 0).all() and f.pressure.max() > 0
+    # The state's density and neighbor counts are the SPH ones, as under the other solvers.
+    assert np.isfinite(f.density).all() and np.median(f.neighbors) > 10
+    # A step call brings the state up to date at its end, however many steps it takes.
+    a = isotrack.Simulation.from_scene("dam_break", solver="flip")
+    b = isotrack.Simulation.from_scene("dam_break", solver="flip")
+    a.step(4)
+    for _ in range(4):
+        b.step(1)
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.density, b.density)
+
+
 def test_with_solver_sets_the_key_once_and_bad_values_are_errors():
     plain = scene_text("dam_break")
     out = with_solver(plain, "pbf")
@@ -37,7 +59,7 @@ def test_with_solver_sets_the_key_once_and_bad_values_are_errors():
         with_solver(plain, "dfsph")
     # The core names the allowed values for a scene file that asks for another solver.
     bad = plain.replace("[domain]", '[physics]\nsolver = "sph"\n[domain]')
-    with pytest.raises(ValueError, match='"wcsph", "pbf"'):
+    with pytest.raises(ValueError, match='"wcsph", "pbf", "flip"'):
         isotrack.Simulation(bad, None, 0)
     with pytest.raises(ValueError, match="wendland"):
         isotrack.Simulation.from_scene("dam_break", solver="pbf", kernel="muller")
@@ -60,6 +82,14 @@ def test_run_files_record_the_solver_and_its_settings(tmp_path):
                  "--solver", "pbf", "--quiet"]) == 0
     with h5py.File(tmp_path / "c.h5") as f:
         assert f.attrs["solver"] == "pbf" and "cfl" in json.loads(f.attrs["solver_settings"])
+    fl = simulate_to_h5("falling_water", tmp_path / "f.h5", frames=2, progress=False, solver="flip")
+    with h5py.File(fl) as f:
+        assert f.attrs["solver"] == "flip"
+        st = json.loads(f.attrs["solver_settings"])
+        assert {"cfl", "min_substeps", "cell_factor", "flip_ratio", "tolerance", "max_iterations",
+                "density_gain", "density_tolerance", "separation", "separation_radius",
+                "wall_margin"} <= set(st)
+        assert f["pressure"].shape == f["density"].shape == (2, f["positions"].shape[1])
     w = simulate_to_h5("falling_water", tmp_path / "w.h5", frames=2, progress=False)
     with h5py.File(w) as f:
         assert f.attrs["solver"] == "wcsph"
@@ -82,7 +112,7 @@ def test_a_model_warns_on_frames_of_a_solver_it_was_not_trained_on(tmp_path):
         isotrack.Tracker(pbf.params, isotrack.constant_model(-0.01))
 
 
-@pytest.mark.parametrize("solver", ["wcsph", "pbf"])
+@pytest.mark.parametrize("solver", ["wcsph", "pbf", "flip"])
 def test_the_spinning_team_and_rayons_workers_step_bit_for_bit_alike(solver, monkeypatch):
     # ISOTRACK_SPIN=0 runs the step's passes on rayon instead of the spinning team
     # (`team.rs`); the pieces differ, the results must not. 1.4k particles: six chunks, so
@@ -111,7 +141,7 @@ def test_simulations_stepped_from_several_threads_at_once_match_their_lone_runs(
         sim.step_frame(3)
         return np.array(sim.positions).tobytes()
 
-    solvers = ["pbf", "wcsph", "pbf", "wcsph"]
+    solvers = ["pbf", "wcsph", "flip", "pbf"]
     alone = [run(s) for s in solvers]
     together = [None] * len(solvers)
 

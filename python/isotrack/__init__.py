@@ -138,7 +138,7 @@ class Simulation(_core.Simulation):
                    kernel: str | None = None, solver: str | None = None) -> Simulation:
         """A simulation of a built-in scene name or a TOML path; `spacing` (m) overrides d,
         `kernel` the scene's `[physics] kernel` ("wendland", the default, or "muller") and
-        `solver` its `[physics] solver` ("wcsph", the default, or "pbf")."""
+        `solver` its `[physics] solver` ("wcsph", the default, "pbf" or "flip")."""
         if spacing is not None:
             spacing = length(spacing, "spacing")
         if int(seed) < 0:

@@ -286,15 +286,19 @@ def bench_sph(sizes, repeats: int) -> list[dict]:
 #: The solver section runs up to this many particles (WCSPH takes ~700 steps per displayed
 #: frame at 100k, so a frame at 1M would take minutes).
 SOLVER_MAX = 100_000
+#: The solvers of the section, in its row order.
+SOLVERS = ("wcsph", "pbf", "flip")
 #: Wall time each solver runs per size and repeat, s (at least one call).
 SOLVER_SAMPLE_S = 1.0
 
 
 def bench_solver(sizes, repeats: int, sample_s: float = SOLVER_SAMPLE_S) -> list[dict]:
-    """WCSPH against PBF on the same developed dam break: both start from the state of
-    `_developed_state`, take a few steps to leave it (PBF starts from WCSPH's slightly
-    compressed state), then step for about ``sample_s`` per repeat. A PBF step is a substep
-    (one neighbor search and its constraint iterations). Each repeat's sample with the
+    """WCSPH, PBF and FLIP on the same developed dam break: each starts from the state of
+    `_developed_state`, takes a few steps to leave it (PBF and FLIP start from WCSPH's
+    slightly compressed state), then steps for about ``sample_s`` per repeat. A PBF step is a
+    substep (one neighbor search and its constraint iterations), a FLIP step one pressure
+    projection (its iterations are the conjugate gradients'). Each call of ``sim.step``
+    brings the state up to date once, after its last step, as a displayed frame does. Each repeat's sample with the
     spinning team (the default) is followed by one on rayon's sleeping workers
     (``ISOTRACK_SPIN=0``), so ``team_vs_rayon`` compares nearly the same flow side by side."""
     rows = []
@@ -311,7 +315,7 @@ def bench_solver(sizes, repeats: int, sample_s: float = SOLVER_SAMPLE_S) -> list
 
     with _spin_env_restored():
         for n in [n for n in sizes if n <= SOLVER_MAX]:
-            for solver in ("wcsph", "pbf"):
+            for solver in SOLVERS:
                 rows.append(_solver_row(solver, n, repeats, sample))
     return rows
 
@@ -340,7 +344,7 @@ def _solver_row(solver: str, n: int, repeats: int, sample) -> dict:
            "mean_dt_s": dt, "steps_per_frame": sim.params.frame_dt / dt,
            "sim_s_per_wall_s": sims[j] / walls[j],
            "frames_per_s": sims[j] / walls[j] / sim.params.frame_dt}
-    if solver == "pbf":
+    if solver != "wcsph":
         row["iterations_per_step"] = iters[j] / steps[j]
     row["team_vs_rayon"] = float(np.median(ratios))
     return row
@@ -847,15 +851,18 @@ def targets(res: dict) -> list[dict]:
 
 
 def targets_solver(res: dict) -> list[dict]:
-    """Issue 16's real-time targets on the solver section: displayed frames per second of the
-    PBF simulation alone (the viewer's surface stages come on top) at 1.5k and 10k."""
+    """Issue 16's real-time targets on the solver section: displayed frames per second of each
+    large-step solver's simulation alone (the viewer's surface stages come on top) at 1.5k
+    and 10k."""
     out = []
-    for n, fps in ((1500, 60), (10_000, 30)):
-        r = _at([r for r in res.get("solver", []) if r["solver"] == "pbf"], n)
-        if r:
-            v = r["frames_per_s"]
-            out.append({"target": f"PBF simulation alone >= {fps} displayed frames/s at "
-                        f"{r['n']} particles", "value": v, "goal": f">= {fps}", "hit": v >= fps})
+    for solver in ("pbf", "flip"):
+        for n, fps in ((1500, 60), (10_000, 30)):
+            r = _at([r for r in res.get("solver", []) if r["solver"] == solver], n)
+            if r:
+                v = r["frames_per_s"]
+                out.append({"target": f"{solver.upper()} simulation alone >= {fps} displayed "
+                            f"frames/s at {r['n']} particles", "value": v, "goal": f">= {fps}",
+                            "hit": v >= fps})
     return out
 
 

@@ -18,6 +18,7 @@ from .cliargs import (  # noqa: E402
     str_list,
 )
 from .dataset import DEFAULT_PRESET, PRESETS  # noqa: E402
+from .scenes import SOLVERS
 from .tracker import DX_FACTOR
 
 
@@ -201,9 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="particle spacing d in metres (overrides the scene's resolution)")
     p.add_argument("--kernel", choices=["wendland", "muller"], default=None,
                    help="override the scene's [physics] kernel (default: the scene's, wendland)")
-    p.add_argument("--solver", choices=["wcsph", "pbf"], default=None,
+    p.add_argument("--solver", choices=list(SOLVERS), default=None,
                    help="override the scene's [physics] solver (default: the scene's, wcsph; "
-                        "pbf takes a few substeps per frame, for real time)")
+                        "pbf and flip take a few steps per frame, for real time)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed (jitter)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")

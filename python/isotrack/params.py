@@ -46,9 +46,10 @@ class Params:
     kernel: str
     """Density and pressure kernels: "wendland" or "muller"."""
     solver: str
-    """Time integrator: "wcsph" or "pbf"."""
+    """Time integrator: "wcsph", "pbf" or "flip"."""
     solver_settings: dict[str, float]
-    """The solver's fixed settings (CFL; PBF: substeps, iteration bounds, tolerance, ...)."""
+    """The solver's fixed settings (CFL; PBF: substeps, iteration bounds, tolerance, ...;
+    FLIP: substeps, cell size, FLIP ratio, solver tolerances, density-correction gain)."""
 
     @classmethod
     def from_core(cls, values: dict[str, Any]) -> Params:

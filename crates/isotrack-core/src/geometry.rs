@@ -46,11 +46,26 @@ impl Polygon {
 
     /// Closest point on the polygon's boundary and its distance.
     pub fn closest_boundary_point(&self, p: [f64; 2]) -> ([f64; 2], f64) {
+        self.closest_boundary_point_except(p, |_, _| false)
+    }
+
+    /// [`Polygon::closest_boundary_point`] over the edges `a → b` for which `skip(a, b)` is
+    /// false (all of them if that leaves none).
+    pub fn closest_boundary_point_except(
+        &self,
+        p: [f64; 2],
+        skip: impl Fn([f64; 2], [f64; 2]) -> bool,
+    ) -> ([f64; 2], f64) {
         let v = &self.vertices;
+        let n = v.len();
+        let keep_all = (0..n).all(|i| skip(v[i], v[(i + 1) % n]));
         let mut best = (v[0], f64::INFINITY);
-        for i in 0..v.len() {
+        for i in 0..n {
             let a = v[i];
-            let b = v[(i + 1) % v.len()];
+            let b = v[(i + 1) % n];
+            if !keep_all && skip(a, b) {
+                continue;
+            }
             let ab = [b[0] - a[0], b[1] - a[1]];
             let len2 = ab[0] * ab[0] + ab[1] * ab[1];
             let t = if len2 > 0.0 {

@@ -8,6 +8,7 @@ pub mod boundary;
 pub mod contour;
 pub mod error;
 pub mod features;
+pub mod flip;
 pub mod geometry;
 pub mod kernels;
 pub mod levelset;

@@ -112,7 +112,7 @@ pub struct Physics {
     pub drag_speed_cap: Option<f64>,
     /// `"wendland"` or `"muller"` (see [`Kernel`]).
     pub kernel: Option<String>,
-    /// `"wcsph"` or `"pbf"` (see [`Solver`]).
+    /// `"wcsph"`, `"pbf"` or `"flip"` (see [`Solver`]).
     pub solver: Option<String>,
 }
 
@@ -126,17 +126,21 @@ pub enum Solver {
     /// `"pbf"`: position-based fluids (`pbf`), incompressibility by density-constraint
     /// iterations, time step limited by the fluid's own speed.
     Pbf,
+    /// `"flip"`: FLIP (`flip`), incompressibility by one pressure projection a step on a
+    /// staggered grid, time step limited by the fluid's own speed.
+    Flip,
 }
 
 impl Solver {
     /// Every solver, the default first.
-    pub const ALL: [Solver; 2] = [Solver::Wcsph, Solver::Pbf];
+    pub const ALL: [Solver; 3] = [Solver::Wcsph, Solver::Pbf, Solver::Flip];
 
-    /// The scene name of the solver (`"wcsph"`, `"pbf"`).
+    /// The scene name of the solver (`"wcsph"`, `"pbf"`, `"flip"`).
     pub fn name(self) -> &'static str {
         match self {
             Solver::Wcsph => "wcsph",
             Solver::Pbf => "pbf",
+            Solver::Flip => "flip",
         }
     }
 

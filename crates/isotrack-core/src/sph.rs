@@ -193,7 +193,7 @@ pub struct Simulation {
     pub(crate) rho: Vec<f32>,
     pub(crate) p: Vec<f32>,
     pub(crate) nnb: Vec<u32>,
-    acc: Vec<[f32; 2]>,
+    pub(crate) acc: Vec<[f32; 2]>,
     /// Per particle what its neighbors read in the force pass (written by the densities pass).
     aux: Vec<PairState>,
     pub(crate) active: Vec<u8>,
@@ -223,6 +223,8 @@ pub struct Simulation {
     pub last_dt: f64,
     /// Position-based-fluids scratch and per-step statistics (empty under WCSPH).
     pub(crate) pbf: crate::pbf::PbfState,
+    /// FLIP grid, scratch and per-step statistics (empty under the other solvers).
+    pub(crate) flip: crate::flip::FlipState,
     /// Whether the Wendland pair loops run their AVX2 forms (the CPU has AVX2, and not
     /// switched off by [`Simulation::set_simd`]); the results are the same bits either way.
     simd: bool,
@@ -298,6 +300,11 @@ impl Simulation {
         let pbf = match params.solver {
             Solver::Wcsph => crate::pbf::PbfState::default(),
             Solver::Pbf => crate::pbf::PbfState::new(n, &params, &kernels, kernel_norm),
+            Solver::Flip => crate::pbf::PbfState::default(),
+        };
+        let flip = match params.solver {
+            Solver::Flip => crate::flip::FlipState::new(&params),
+            _ => crate::flip::FlipState::default(),
         };
         let mut sim = Simulation {
             params,
@@ -335,10 +342,15 @@ impl Simulation {
             steps: 0,
             last_dt: 0.0,
             pbf,
+            flip,
             simd: avx2_available(),
         };
         // Density, pressure and neighbor counts of the initial state.
-        sim.sort_and_neighbors();
+        if sim.params.solver == Solver::Flip {
+            sim.flip_finish();
+        } else {
+            sim.sort_and_neighbors();
+        }
         sim.snapshot();
         Ok(sim)
     }
@@ -461,6 +473,9 @@ impl Simulation {
         }
         self.time = t_end;
         self.frame += 1;
+        if self.params.solver == Solver::Flip {
+            self.flip_finish();
+        }
         // A live drag holds still unless it is moved again.
         if let Some(l) = self.live.as_mut() {
             l.from = l.to;
@@ -471,14 +486,22 @@ impl Simulation {
 
     /// One time step (at most up to the next frame boundary).
     pub fn step(&mut self) -> Result<()> {
-        let n = self.x.len();
-        pool_run(n, || self.step_once())
+        self.step_many(1)
     }
 
-    /// `k` time steps in one call: one hand-off to the thread pool instead of one per step.
+    /// `k` time steps in one call: one hand-off to the thread pool instead of one per step,
+    /// and the state (FLIP's SPH pass, the snapshots by id) brought up to date once, after
+    /// the last.
     pub fn step_many(&mut self, k: u64) -> Result<()> {
         let n = self.x.len();
-        pool_run(n, || (0..k).try_for_each(|_| self.step_once()))
+        pool_run(n, || {
+            (0..k).try_for_each(|_| self.step_once())?;
+            if self.params.solver == Solver::Flip {
+                self.flip_finish();
+            }
+            self.snapshot();
+            Ok(())
+        })
     }
 
     fn step_once(&mut self) -> Result<()> {
@@ -491,13 +514,14 @@ impl Simulation {
                 l.from = l.to;
             }
         }
-        self.snapshot();
         Ok(())
     }
 
     fn step_inner(&mut self, t_end: f64) -> Result<()> {
-        if self.params.solver == Solver::Pbf {
-            return self.pbf_step(t_end);
+        match self.params.solver {
+            Solver::Pbf => return self.pbf_step(t_end),
+            Solver::Flip => return self.flip_step(t_end),
+            Solver::Wcsph => {}
         }
         // Density and neighbors of the current positions are already known after the last
         // step's sort (done at the end of each step, so snapshots are consistent). Four
@@ -811,7 +835,14 @@ impl Simulation {
 
     /// The safety projection of every particle out of walls and obstacles (see [`Walls`]).
     pub(crate) fn project_all(&mut self) {
-        let walls = Walls::of(&self.params);
+        self.project_all_within(1e-3);
+    }
+
+    /// [`Simulation::project_all`] keeping particles `margin · d` inside the box walls (and
+    /// as far out of an obstacle they entered).
+    pub(crate) fn project_all_within(&mut self, margin: f64) {
+        let mut walls = Walls::of(&self.params);
+        walls.eps = (margin * self.params.d) as f32;
         let obstacles = &self.obstacles;
         let parts = self.x.par_iter_mut().zip(self.v.par_iter_mut());
         team::for_each(parts, CHUNK, |(x, v)| walls.project(x, v, obstacles));
@@ -891,7 +922,18 @@ impl Walls {
         for o in obstacles {
             let q = [x[0] as f64, x[1] as f64];
             if o.contains(q) {
-                let (c, dist) = o.closest_boundary_point(q);
+                // Not out through an edge that lies on a closed box wall (an obstacle standing
+                // on the floor): that would put the particle outside the box.
+                let on_wall = |a: [f64; 2], b: [f64; 2]| {
+                    !self.open
+                        && (0..2).any(|ax| {
+                            let (l, h) = (lo[ax] as f64, hi[ax] as f64);
+                            let tol = 1e-6 * (h - l).abs().max(1.0);
+                            ((a[ax] - l).abs() < tol && (b[ax] - l).abs() < tol)
+                                || ((a[ax] - h).abs() < tol && (b[ax] - h).abs() < tol)
+                        })
+                };
+                let (c, dist) = o.closest_boundary_point_except(q, on_wall);
                 let n = if dist > 0.0 {
                     [(c[0] - q[0]) / dist, (c[1] - q[1]) / dist]
                 } else {

@@ -6,40 +6,13 @@
 
 mod common;
 
-use common::{column, front_at, surge, MARTIN_MOYCE_N2_2};
+use common::{column, drag_checksum, front_at, mean_speed, slope, surge, MARTIN_MOYCE_N2_2};
 use isotrack_core::{Scene, Simulation, Solver};
 
 const PBF: &str = "[physics]\nsolver = \"pbf\"\n";
 
-/// A pool `depth` deep in a 0.6 m × 0.6 m box under PBF.
 fn tank(spacing: f64, depth: f64) -> String {
-    format!(
-        r#"
-name = "tank"
-spacing = {spacing}
-{PBF}[domain]
-min = [0.0, 0.0]
-max = [0.6, 0.6]
-[[fluid]]
-rect = {{ min = [0.0, 0.0], max = [0.6, {depth}] }}
-"#
-    )
-}
-
-fn mean_speed(sim: &Simulation) -> f64 {
-    sim.v_by_id
-        .iter()
-        .map(|v| ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt())
-        .sum::<f64>()
-        / sim.len() as f64
-}
-
-/// Least-squares slope of `p` against `z`.
-fn slope(pts: &[(f64, f64)]) -> f64 {
-    let n = pts.len() as f64;
-    let mz = pts.iter().map(|p| p.0).sum::<f64>() / n;
-    let mp = pts.iter().map(|p| p.1).sum::<f64>() / n;
-    pts.iter().map(|p| (p.0 - mz) * (p.1 - mp)).sum::<f64>() / pts.iter().map(|p| (p.0 - mz).powi(2)).sum::<f64>()
+    common::tank(spacing, depth, PBF)
 }
 
 /// A pool released at rest must stay at rest (issue 16's acceptance): after 5 s its mean
@@ -205,40 +178,6 @@ fn pbf_walls_take_the_weight_of_a_resting_pool() {
     assert!(ratio < 1e-3, "net momentum {ratio:e} of the gravity impulse");
 }
 
-/// FNV-1a of positions and velocities after `frames` frames on a pool of `threads` threads.
-fn checksum(text: &str, frames: usize, threads: usize) -> u64 {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-    pool.install(|| {
-        let scene = Scene::parse(text, None).unwrap();
-        let mut sim = Simulation::new(&scene, 0).unwrap();
-        for f in 0..frames {
-            if f == 10 {
-                sim.set_drag([0.5, 0.3], 0.1).unwrap();
-            }
-            if f == 11 {
-                sim.set_drag([0.9, 0.3], 0.1).unwrap();
-            }
-            sim.step_frame().unwrap();
-        }
-        let mut h = 0xcbf29ce484222325u64;
-        for q in sim.x_by_id.iter().chain(&sim.v_by_id).chain(
-            // Density and pressure too: they are features written to disk.
-            &sim.rho_by_id
-                .iter()
-                .zip(&sim.p_by_id)
-                .map(|(&r, &p)| [r, p])
-                .collect::<Vec<_>>(),
-        ) {
-            for c in q {
-                for b in c.to_bits().to_le_bytes() {
-                    h = (h ^ b as u64).wrapping_mul(0x100000001b3);
-                }
-            }
-        }
-        h
-    })
-}
-
 /// Results are bit-identical on 1 and 2 threads: a dam break of ~3.1k particles (above
 /// `sph::SERIAL_MAX`, so two threads really split the passes), with a live drag.
 #[test]
@@ -246,7 +185,7 @@ fn pbf_is_bit_identical_for_1_and_2_threads() {
     let text = include_str!("../../../python/isotrack/scenes/dam_break.toml")
         .replace("spacing = 0.02", "spacing = 0.014")
         .replace("[domain]", "[physics]\nsolver = \"pbf\"\n[domain]");
-    let one = checksum(&text, 30, 1);
-    let two = checksum(&text, 30, 2);
+    let one = drag_checksum(&text, 30, 1);
+    let two = drag_checksum(&text, 30, 2);
     assert_eq!(one, two, "1 thread {one:#x}, 2 threads {two:#x}");
 }

@@ -1,17 +1,19 @@
-//! Every built-in scene under PBF (`physics.solver = "pbf"`) runs with a live mouse drag
-//! sweeping through the fluid faster than the drag's speed cap: no NaN, no particle outside
-//! the domain or inside an obstacle, the particle count unchanged (the WCSPH version,
-//! without the drag, is `tests/scenes.rs`). A PBF substep costs ~10 WCSPH steps, so the
-//! test suite runs 4 000 substeps per scene (~2 min on 2 cores); `make soak` runs the full
-//! 20 000 (`PBF_SCENE_STEPS=20000`, ~9 min).
+//! Every built-in scene under each large-step solver (`physics.solver = "pbf"` and
+//! `"flip"`) runs with a live mouse drag sweeping through the fluid faster than the drag's
+//! speed cap: no NaN, no particle outside the domain or inside an obstacle, the particle
+//! count unchanged (the WCSPH version, without the drag, is `tests/scenes.rs`). A PBF
+//! substep costs ~10 WCSPH steps, so the test suite runs 4 000 substeps per scene and solver
+//! (~2 min on 2 cores for PBF, seconds for FLIP); `make soak` runs the full 20 000
+//! (`PBF_SCENE_STEPS=20000`, ~9 min).
 
 use isotrack_core::{Scene, Simulation, Solver};
 
-fn with_pbf(text: &str) -> String {
+fn with_solver(text: &str, solver: Solver) -> String {
+    let line = format!("solver = \"{}\"", solver.name());
     if text.contains("[physics]") {
-        text.replace("[physics]", "[physics]\nsolver = \"pbf\"")
+        text.replace("[physics]", &format!("[physics]\n{line}"))
     } else {
-        text.replace("[domain]", "[physics]\nsolver = \"pbf\"\n[domain]")
+        text.replace("[domain]", &format!("[physics]\n{line}\n[domain]"))
     }
 }
 
@@ -22,9 +24,9 @@ fn steps() -> usize {
         .unwrap_or(4_000)
 }
 
-fn run(text: &str) -> Simulation {
-    let scene = Scene::parse(&with_pbf(text), None).unwrap();
-    assert_eq!(scene.params.solver, Solver::Pbf);
+fn run(text: &str, solver: Solver) -> Simulation {
+    let scene = Scene::parse(&with_solver(text, solver), None).unwrap();
+    assert_eq!(scene.params.solver, solver);
     let mut sim = Simulation::new(&scene, 0).unwrap();
     let n0 = sim.len();
     let p = sim.params.clone();
@@ -64,38 +66,51 @@ fn run(text: &str) -> Simulation {
         .map(|v| ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt())
         .fold(0.0, f64::max);
     println!(
-        "{} (pbf): {} particles, t = {:.2} s after {steps} substeps ({:.2} per frame, {:.1} iterations each), v_max {vmax:.2} m/s",
+        "{} ({}): {} particles, t = {:.2} s after {steps} substeps ({:.2} per frame, {:.1} iterations each), v_max {vmax:.2} m/s",
         scene.file.name,
+        solver.name(),
         n0,
         sim.time,
         steps as f64 / sim.frame as f64,
-        sim.pbf_total_iterations() as f64 / sim.steps as f64
+        (sim.pbf_total_iterations() + sim.flip_total_iterations()) as f64 / sim.steps as f64
     );
     sim
 }
 
 macro_rules! scene_test {
     ($name:ident, $file:literal) => {
-        #[test]
-        fn $name() {
-            run(include_str!(concat!("../../../python/isotrack/scenes/", $file)));
+        mod $name {
+            use super::*;
+            #[test]
+            fn pbf() {
+                run(
+                    include_str!(concat!("../../../python/isotrack/scenes/", $file)),
+                    Solver::Pbf,
+                );
+            }
+            #[test]
+            fn flip() {
+                run(
+                    include_str!(concat!("../../../python/isotrack/scenes/", $file)),
+                    Solver::Flip,
+                );
+            }
         }
     };
 }
 
-scene_test!(pbf_train_runs_with_a_drag, "train.toml");
-scene_test!(pbf_train_columns_runs_with_a_drag, "train_columns.toml");
-scene_test!(pbf_train_drops_runs_with_a_drag, "train_drops.toml");
-scene_test!(pbf_pool_mouse_runs_with_a_drag, "pool_mouse.toml");
-scene_test!(pbf_dam_break_runs_with_a_drag, "dam_break.toml");
-scene_test!(pbf_falling_water_runs_with_a_drag, "falling_water.toml");
-scene_test!(pbf_bunny_runs_with_a_drag, "bunny.toml");
-scene_test!(pbf_double_dam_break_runs_with_a_drag, "double_dam_break.toml");
+scene_test!(train_runs_with_a_drag, "train.toml");
+scene_test!(train_columns_runs_with_a_drag, "train_columns.toml");
+scene_test!(train_drops_runs_with_a_drag, "train_drops.toml");
+scene_test!(pool_mouse_runs_with_a_drag, "pool_mouse.toml");
+scene_test!(dam_break_runs_with_a_drag, "dam_break.toml");
+scene_test!(falling_water_runs_with_a_drag, "falling_water.toml");
+scene_test!(bunny_runs_with_a_drag, "bunny.toml");
+scene_test!(double_dam_break_runs_with_a_drag, "double_dam_break.toml");
 
-/// Leak and trap under PBF: the fluid falls onto a triangle and a block and must neither
-/// pass into them nor stay on the triangle's 45° slopes.
-#[test]
-fn pbf_obstacles_neither_leak_nor_trap_particles() {
+/// Leak and trap: the fluid falls onto a triangle and a block and must neither pass into
+/// them nor stay on the triangle's 45° slopes.
+fn obstacles_neither_leak_nor_trap_particles(solver: Solver) {
     let text = r#"
 name = "obstacle"
 spacing = 0.02
@@ -109,7 +124,7 @@ polygon = [[0.3, 0.3], [0.7, 0.3], [0.5, 0.5]]
 [[obstacle]]
 rect = { min = [0.0, 0.0], max = [0.15, 0.2] }
 "#;
-    let scene = Scene::parse(&with_pbf(text), None).unwrap();
+    let scene = Scene::parse(&with_solver(text, solver), None).unwrap();
     let mut sim = Simulation::new(&scene, 0).unwrap();
     for _ in 0..600 {
         sim.step_frame().unwrap();
@@ -124,4 +139,14 @@ rect = { min = [0.0, 0.0], max = [0.15, 0.2] }
         highest < 0.3,
         "a particle is held at y = {highest} m, on the triangle (base 0.3 m)"
     );
+}
+
+#[test]
+fn pbf_obstacles_neither_leak_nor_trap_particles() {
+    obstacles_neither_leak_nor_trap_particles(Solver::Pbf);
+}
+
+#[test]
+fn flip_obstacles_neither_leak_nor_trap_particles() {
+    obstacles_neither_leak_nor_trap_particles(Solver::Flip);
 }

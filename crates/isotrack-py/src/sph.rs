@@ -310,15 +310,30 @@ impl Simulation {
                 st.set_item("chebyshev_delay", s.chebyshev_delay)?;
                 st.set_item("step_scale", s.step_scale)?;
             }
+            isotrack_core::Solver::Flip => {
+                let s = isotrack_core::flip::SETTINGS;
+                st.set_item("cfl", s.cfl)?;
+                st.set_item("min_substeps", s.min_substeps)?;
+                st.set_item("cell_factor", s.cell_factor)?;
+                st.set_item("flip_ratio", s.flip_ratio)?;
+                st.set_item("tolerance", s.tolerance)?;
+                st.set_item("max_iterations", s.max_iterations)?;
+                st.set_item("density_gain", s.density_gain)?;
+                st.set_item("density_tolerance", s.density_tolerance)?;
+                st.set_item("separation", s.separation)?;
+                st.set_item("separation_radius", s.separation_radius)?;
+                st.set_item("wall_margin", s.wall_margin)?;
+            }
         }
         d.set_item("solver_settings", st)?;
         Ok(d)
     }
 
-    /// Density-constraint iterations taken so far (PBF; 0 under WCSPH).
+    /// Solver iterations taken so far: PBF's density-constraint iterations, FLIP's
+    /// pressure conjugate-gradient iterations (0 under WCSPH).
     #[getter]
     fn solver_iterations(&self) -> u64 {
-        self.sim.pbf_total_iterations()
+        self.sim.pbf_total_iterations() + self.sim.flip_total_iterations()
     }
 
     /// The last time step taken (s); 0 before the first step.

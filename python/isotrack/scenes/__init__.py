@@ -15,9 +15,10 @@ TRAIN_SCENES = ("train", "train_columns", "train_drops")
 #: The kernels of `[physics] kernel` (crates/isotrack-core/src/scene.rs): "wendland", the
 #: default, settles at rest; "muller" is the paper's, kept bit-identical for the study.
 KERNELS = ("wendland", "muller")
-#: The solvers of `[physics] solver`: "wcsph", the default (weakly compressible SPH), and
-#: "pbf" (position-based fluids, a few substeps per displayed frame; needs "wendland").
-SOLVERS = ("wcsph", "pbf")
+#: The solvers of `[physics] solver`: "wcsph", the default (weakly compressible SPH), "pbf"
+#: (position-based fluids, a few substeps per displayed frame; needs "wendland") and "flip"
+#: (FLIP: one grid pressure projection a step, a few steps per displayed frame).
+SOLVERS = ("wcsph", "pbf", "flip")
 
 
 def with_kernel(text: str, kernel: str | None) -> str:

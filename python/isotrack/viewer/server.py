@@ -40,7 +40,7 @@ DEFAULT_SPEED = 1.0
 #: on the dam break, 1 440 particles: PBF 60.3–60.4 frames/s, the pacing cap; WCSPH 28).
 #: "scene" on the command line runs each scene's own `[physics] solver` instead.
 VIEWER_SOLVER = "pbf"
-SOLVER_CHOICES = ("pbf", "wcsph", "scene")
+SOLVER_CHOICES = ("flip", "pbf", "wcsph", "scene")
 log = logging.getLogger("isotrack.viewer")
 
 

@@ -127,3 +127,65 @@ pub fn state_hash(sim: &Simulation, fields: bool) -> u64 {
     fnv(&mut h, sim.time.to_bits());
     h
 }
+
+/// A pool `depth` deep in a 0.6 m × 0.6 m box, `physics` the scene's `[physics]` table.
+pub fn tank(spacing: f64, depth: f64, physics: &str) -> String {
+    format!(
+        r#"
+name = "tank"
+spacing = {spacing}
+{physics}[domain]
+min = [0.0, 0.0]
+max = [0.6, 0.6]
+[[fluid]]
+rect = {{ min = [0.0, 0.0], max = [0.6, {depth}] }}
+"#
+    )
+}
+
+/// Mean particle speed, m/s.
+pub fn mean_speed(sim: &Simulation) -> f64 {
+    sim.v_by_id
+        .iter()
+        .map(|v| ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt())
+        .sum::<f64>()
+        / sim.len() as f64
+}
+
+/// Least-squares slope of `p` against `z`.
+pub fn slope(pts: &[(f64, f64)]) -> f64 {
+    let n = pts.len() as f64;
+    let mz = pts.iter().map(|p| p.0).sum::<f64>() / n;
+    let mp = pts.iter().map(|p| p.1).sum::<f64>() / n;
+    pts.iter().map(|p| (p.0 - mz) * (p.1 - mp)).sum::<f64>() / pts.iter().map(|p| (p.0 - mz).powi(2)).sum::<f64>()
+}
+
+/// FNV-1a of positions, velocities, densities and pressures after `frames` frames of the
+/// scene `text` on a pool of `threads` threads, with a live drag moved at frames 10 and 11.
+pub fn drag_checksum(text: &str, frames: usize, threads: usize) -> u64 {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let scene = Scene::parse(text, None).unwrap();
+        let mut sim = Simulation::new(&scene, 0).unwrap();
+        for f in 0..frames {
+            if f == 10 {
+                sim.set_drag([0.5, 0.3], 0.1).unwrap();
+            }
+            if f == 11 {
+                sim.set_drag([0.9, 0.3], 0.1).unwrap();
+            }
+            sim.step_frame().unwrap();
+        }
+        let mut h = 0xcbf29ce484222325u64;
+        for q in sim.x_by_id.iter().chain(&sim.v_by_id) {
+            fnv(&mut h, q[0].to_bits() as u64);
+            fnv(&mut h, q[1].to_bits() as u64);
+        }
+        // Density and pressure too: they are features written to disk.
+        for (&r, &p) in sim.rho_by_id.iter().zip(&sim.p_by_id) {
+            fnv(&mut h, r.to_bits() as u64);
+            fnv(&mut h, p.to_bits() as u64);
+        }
+        h
+    })
+}
