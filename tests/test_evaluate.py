@@ -135,11 +135,11 @@ def test_tiny_reproduce_produces_every_artifact(tmp_path):
         for s in isotrack.scenes.TEST_SCENES:
             assert {(sp, s, m) for m in ("constant", "exact", "surface#0", "surface#1", "surface#2")} <= got
     assert len(surf["r2_validation"]) == 3 and all(np.isfinite(surf["r2_validation"]))
-    # ... and the same models on PBF frames (the viewer's solver) at three spacings.
+    # ... and the same models on PBF frames (a large-step solver) at three spacings.
     other = {(r["solver"], r["spacing"], r["scene"], r["model"]) for r in surf["other_solver_rows"]}
     assert {("pbf", sp, s, m) for sp in (0.014, 0.02, 0.028) for s in isotrack.scenes.TEST_SCENES
             for m in ("constant", "exact", "surface#0", "surface#1", "surface#2")} <= other
-    assert "## On PBF frames (the viewer's solver), d = 0.014, 0.02, 0.028 m" in md
+    assert "## On PBF frames (a large-step solver), d = 0.014, 0.02, 0.028 m" in md
     model = isotrack.load_model(tmp_path / "surface" / "models" / "surface.safetensors")
     assert (model.target, model.feature_set) == ("surface_distance", "invariant")
     # It trains on every training scene of both solvers and on no test scene, and so meets the

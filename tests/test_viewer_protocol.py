@@ -557,7 +557,7 @@ def test_viewer_runs_every_scene_with_the_solver_it_is_given():
         server.create_app("dam_break", solver="sph")
 
 
-def test_isotrack_view_runs_pbf_unless_told_otherwise():
+def test_isotrack_view_runs_flip_unless_told_otherwise():
     # The viewer's default is the solver that keeps it real time (server.VIEWER_SOLVER);
     # 'scene' hands each scene's own [physics] solver to the app (None).
     from isotrack.cli import build_parser
@@ -565,19 +565,20 @@ def test_isotrack_view_runs_pbf_unless_told_otherwise():
 
     ap = build_parser()
     for cmd in ("view", "view-measure"):
-        assert ap.parse_args([cmd]).solver == "pbf"
+        assert ap.parse_args([cmd]).solver == "flip"
         assert server.solver_arg(ap.parse_args([cmd, "--solver", "wcsph"]).solver) == "wcsph"
         assert server.solver_arg(ap.parse_args([cmd, "--solver", "scene"]).solver) is None
-    assert measure.VIEWER_SOLVER == server.VIEWER_SOLVER == "pbf"
+    assert measure.VIEWER_SOLVER == server.VIEWER_SOLVER == "flip"
     import inspect
 
-    assert inspect.signature(server.serve).parameters["solver"].default == "pbf"
+    assert inspect.signature(server.serve).parameters["solver"].default == "flip"
 
 
 def test_isotrack_view_starts_with_the_built_in_learned_surface(caplog, tmp_path):
     # `isotrack view` draws the built-in model unless told another or 'none'. It was trained on
-    # both solvers' frames, so it meets PBF's (the viewer's solver) without a note; a
-    # WCSPH-trained model is noted in the server's log, not warned about.
+    # WCSPH's and PBF's frames, so it meets PBF's without a note, and FLIP's (the viewer's
+    # solver) with one in the server's log, as a WCSPH-trained model meets PBF's: noted, not
+    # warned about.
     import asyncio
     import logging
 
@@ -589,8 +590,8 @@ def test_isotrack_view_starts_with_the_built_in_learned_surface(caplog, tmp_path
         assert server.model_arg(ap.parse_args([cmd]).model) == isotrack.DEFAULT_MODEL
         assert server.model_arg(ap.parse_args([cmd, "--model", "none"]).model) is None
         assert server.model_arg(ap.parse_args([cmd, "--model", "m.safetensors"]).model) == Path("m.safetensors")
-    def first_frame(model):
-        cat = server.Catalog("dam_break", model, None, 0.05, solver="pbf")
+    def first_frame(model, solver="pbf", trained="wcsph"):
+        cat = server.Catalog("dam_break", model, None, 0.05, solver=solver)
         loop = asyncio.new_event_loop()
         caplog.clear()
         try:
@@ -600,7 +601,7 @@ def test_isotrack_view_starts_with_the_built_in_learned_surface(caplog, tmp_path
                 f = protocol.decode_frame(s._frame(0.0))
         finally:
             loop.close()
-        noted = any("trained on frames of the wcsph solver" in r.getMessage() for r in caplog.records)
+        noted = any(f"trained on frames of the {trained} solver" in r.getMessage() for r in caplog.records)
         return cat, f, noted
 
     cat, f, noted = first_frame(server.model_arg("default"))
@@ -608,6 +609,8 @@ def test_isotrack_view_starts_with_the_built_in_learned_surface(caplog, tmp_path
     assert not noted
     _, f, noted = first_frame(save_random_model(tmp_path / "wcsph.safetensors"))
     assert f.flags & protocol.FLAG_HAS_MODEL and noted
+    _, f, noted = first_frame(server.model_arg("default"), server.VIEWER_SOLVER, "pbf, wcsph")
+    assert server.VIEWER_SOLVER == "flip" and f.flags & protocol.FLAG_HAS_MODEL and f.learned_lines and noted
 
 
 def test_a_surface_model_streams_frames_with_its_isolines_in_metres():

@@ -256,7 +256,7 @@ def summary_markdown(s: dict) -> str:
     if other:
         solver = other[0]["solver"].upper()
         sps = sorted({r["spacing"] for r in other})
-        L += [f"## On {solver} frames (the viewer's solver), d = {', '.join(f'{sp:g}' for sp in sps)} m", "",
+        L += [f"## On {solver} frames (a large-step solver), d = {', '.join(f'{sp:g}' for sp in sps)} m", "",
               f"The same models (trained on {trained_on(t)} frames) and baselines on {solver} runs of the "
               "test scenes, beside their WCSPH scores at the same spacing.", "",
               "| d (m) | scene | isoline distance (d): model | WCSPH | constant | exact | IoU: model | WCSPH |",

@@ -35,11 +35,12 @@ MAX_SESSIONS = 8
 MAX_PENDING_COMMANDS = 64
 MAX_PENDING_TEXT = 64
 DEFAULT_SPEED = 1.0
-#: The solver `isotrack view` runs unless told otherwise: the one that keeps the page at its
-#: 60 frames/s at the paper's scale on a 2-core machine (measured with `isotrack view-measure`
-#: on the dam break, 1 440 particles: PBF 60.3–60.4 frames/s, the pacing cap; WCSPH 28).
-#: "scene" on the command line runs each scene's own `[physics] solver` instead.
-VIEWER_SOLVER = "pbf"
+#: The solver `isotrack view` runs unless told otherwise: the fastest that keeps the physics
+#: sound (measured with `isotrack view-measure` on a 2-core machine, session 24: the dam break
+#: at 1 440 particles FLIP 60.1 and PBF 60.4 frames/s, the page's pacing cap; at 10 240
+#: FLIP 18.8, PBF 5.8; the mouse pool at 9 842 FLIP 30.2). "scene" on the command line runs
+#: each scene's own `[physics] solver` instead.
+VIEWER_SOLVER = "flip"
 SOLVER_CHOICES = ("flip", "pbf", "wcsph", "scene")
 log = logging.getLogger("isotrack.viewer")
 
@@ -479,7 +480,7 @@ def create_app(scene: str | Path = "pool_mouse", model=None, models_dir=None,
     scene: built-in name or TOML path to start with; model: a model file path (or a loaded
     `isotrack.Model`) to start with; models_dir: a directory whose `*.safetensors` models the
     client may pick by name; allowed_origins: extra WebSocket origins ("http://host:port");
-    spacing: particle spacing d (m) overriding every scene's; solver: "wcsph" or "pbf"
+    spacing: particle spacing d (m) overriding every scene's; solver: "wcsph", "pbf" or "flip"
     overriding every scene's `[physics] solver`; debug: add `GET /debug/state`
     (last frame of every session, for tests); allowed_hosts: Host header names accepted
     ("*" for any). The live sessions are in `app.state.sessions`.
@@ -631,8 +632,9 @@ class BackgroundServer:
 def serve(scene="pool_mouse", model=None, host: str = "127.0.0.1", port: int = 8765,
           models_dir=None, *, spacing: float | None = None, allowed_origins=None,
           solver: str | None = VIEWER_SOLVER) -> None:
-    """Run the viewer with uvicorn until interrupted; prints the URL to open. `solver`: "pbf"
-    (the default, VIEWER_SOLVER) or "wcsph" for every scene, None for each scene's own."""
+    """Run the viewer with uvicorn until interrupted; prints the URL to open. `solver`: "flip"
+    (the default, VIEWER_SOLVER), "pbf" or "wcsph" for every scene, None for each scene's
+    own."""
     import uvicorn
 
     loopback = host in LOOPBACK_HOSTS
