@@ -297,8 +297,9 @@ def bench_solver(sizes, repeats: int, sample_s: float = SOLVER_SAMPLE_S) -> list
     `_developed_state`, takes a few steps to leave it (PBF and FLIP start from WCSPH's
     slightly compressed state), then steps for about ``sample_s`` per repeat. A PBF step is a
     substep (one neighbor search and its constraint iterations), a FLIP step one pressure
-    projection (its iterations are the conjugate gradients'). Each call of ``sim.step``
-    brings the state up to date once, after its last step, as a displayed frame does. Each repeat's sample with the
+    projection (its iterations are the conjugate gradients'). WCSPH steps in batches of about
+    20 000 particle-steps a call, PBF and FLIP a displayed frame a call (`step_frame`), which
+    brings the state up to date once, as the viewer's frame does. Each repeat's sample with the
     spinning team (the default) is followed by one on rayon's sleeping workers
     (``ISOTRACK_SPIN=0``), so ``team_vs_rayon`` compares nearly the same flow side by side."""
     rows = []
@@ -306,9 +307,12 @@ def bench_solver(sizes, repeats: int, sample_s: float = SOLVER_SAMPLE_S) -> list
     def sample(sim, per_call, spin):
         os.environ[SPIN_ENV] = spin
         s0, t0, i0 = sim.steps, sim.time, sim.solver_iterations
+        # WCSPH in batches of steps; a large-step solver a displayed frame a call, as the
+        # viewer steps it (FLIP brings its SPH state up to date once a call).
+        advance = sim.step if sim.params.solver == "wcsph" else sim.step_frame
         w0 = time.perf_counter()
         while True:
-            sim.step(per_call)
+            advance(per_call)
             w = time.perf_counter() - w0
             if w >= sample_s:
                 return w, sim.steps - s0, sim.time - t0, sim.solver_iterations - i0
@@ -326,7 +330,7 @@ def _solver_row(solver: str, n: int, repeats: int, sample) -> dict:
     x, v, d, k = _developed_state(n)
     sim = Simulation.from_state("dam_break", x, v, spacing=d, solver=solver)
     sim.step(3)
-    per_call = max(1, 20_000 // len(sim))
+    per_call = max(1, 20_000 // len(sim)) if solver == "wcsph" else 1
     walls, sims, steps, iters, ratios = [], [], [], [], []
     for _ in range(repeats):
         w, s, t, i = sample(sim, per_call, "1")

@@ -9,7 +9,7 @@
 //! started from the last step's pressure. The velocity CFL limits the step, and no SPH
 //! neighbor sums run inside it, so a displayed frame is one or a few steps of a few grid
 //! passes. One call of `Simulation::flip_step` is one step:
-//! 1. particle separation (pairs closer than `0.9 d` pushed apart) and the density
+//! 1. particle separation (pairs closer than `d` pushed apart) and the density
 //!    correction (a position-only projection that spreads cells holding more than their
 //!    share of particle mass, and in the interior fills those holding less), then the
 //!    safety projection (`d/2` inside the box walls); see the two functions for why;
@@ -74,18 +74,22 @@ pub struct FlipSettings {
 
 /// The shipped settings.
 pub const SETTINGS: FlipSettings = FlipSettings {
-    cfl: 2.0,
+    cfl: 1.0,
     min_substeps: 1,
     cell_factor: 2.0,
-    flip_ratio: 0.95,
+    flip_ratio: 0.9,
     tolerance: 1e-4,
     max_iterations: 500,
     density_gain: 0.5,
     density_tolerance: 1e-3,
     separation: 1.0,
-    separation_radius: 0.9,
+    separation_radius: 1.0,
     wall_margin: 0.5,
 };
+
+/// An open domain's grid may hold this many cells per particle (or `MIN_CELL_CAP`).
+const MAX_CELLS_PER_PARTICLE: usize = 400;
+const MIN_CELL_CAP: usize = 1 << 20;
 
 const AIR: u8 = 0;
 const FLUID: u8 = 1;
@@ -201,7 +205,7 @@ impl Simulation {
 
     /// The grid for this step: fixed for a closed box; for an open domain the cells around
     /// the particles on a lattice anchored at the domain's corner. Marks the fixed solids.
-    fn flip_fit_grid(&mut self) {
+    fn flip_fit_grid(&mut self) -> crate::Result<()> {
         let pr = &self.params;
         let f = &mut self.flip;
         if pr.open {
@@ -216,15 +220,28 @@ impl Simulation {
             let i0 = ((lo[0] - pr.domain_min[0]) / dx).floor() - 3.0;
             let j0 = ((lo[1] - pr.domain_min[1]) / dx).floor() - 3.0;
             let org = [pr.domain_min[0] + i0 * dx, pr.domain_min[1] + j0 * dx];
-            let nx = ((hi[0] - org[0]) / dx).ceil() as usize + 3;
-            let ny = ((hi[1] - org[1]) / dx).ceil() as usize + 3;
+            let (wx, wy) = ((hi[0] - org[0]) / dx + 3.0, (hi[1] - org[1]) / dx + 3.0);
+            // An open domain's grid spans its particles: one thrown far away would make it
+            // huge (and a falling fluid's grows without end). Past this many cells, an error.
+            let most = (MAX_CELLS_PER_PARTICLE * self.x.len()).max(MIN_CELL_CAP) as f64;
+            if (wx * wy).is_nan() || wx * wy > most {
+                return Err(crate::Error::Simulation(format!(
+                    "the FLIP grid of this open domain would need {:.3e} cells at t = {:.3} s (more than {most:.0}): \
+                     its particles spread over {:.3} m × {:.3} m; close the domain or keep the fluid together",
+                    wx * wy,
+                    self.time,
+                    hi[0] - lo[0],
+                    hi[1] - lo[1]
+                )));
+            }
+            let (nx, ny) = (wx.ceil() as usize, wy.ceil() as usize);
             if org == f.org && nx == f.nx && ny == f.ny && !f.solid.is_empty() {
-                return;
+                return Ok(());
             }
             (f.org, f.nx, f.ny) = (org, nx, ny);
             f.p.clear();
         } else if !f.solid.is_empty() {
-            return;
+            return Ok(());
         }
         let (nx, ny, dx, org) = (f.nx, f.ny, f.dx, f.org);
         f.solid = vec![false; nx * ny];
@@ -300,12 +317,13 @@ impl Simulation {
             }
         }
         f.p.clear();
+        Ok(())
     }
 
     /// One FLIP step, ending at most at `t_end` (the next frame boundary).
     pub(crate) fn flip_step(&mut self, t_end: f64) -> crate::Result<()> {
         let st = self.flip.settings.expect("FLIP state of a FLIP simulation");
-        self.flip_fit_grid();
+        self.flip_fit_grid()?;
         self.flip_separate(st);
         self.flip_density_correction(st);
         self.project_all_within(st.wall_margin);
@@ -474,7 +492,7 @@ impl Simulation {
         f.total_iterations += iters as u64;
     }
 
-    /// Particle separation before a step's transfer: each pair closer than `r_s = 0.9 d` is
+    /// Particle separation before a step's transfer: each pair closer than `r_s = d` is
     /// pushed apart, `δx_i = ½ β d Σ_j (1 − r_ij/r_s)² x̂_ij` (pairwise antisymmetric, so the
     /// centre of mass stays; velocities untouched; nothing acts on a lattice at spacing d).
     /// The grid correction below sees a cell's mass, not how the mass sits in it: without

@@ -6,7 +6,10 @@
 
 mod common;
 
-use common::{column, drag_checksum, front_at, mean_speed, slope, surge, MARTIN_MOYCE_N2_2};
+use common::{
+    assert_front_follows_martin_and_moyce, assert_threads_bit_identical, blob_momentum_error, mean_speed,
+    resting_momentum_ratio, slope,
+};
 use isotrack_core::{Scene, Simulation, Solver};
 
 const FLIP: &str = "[physics]\nsolver = \"flip\"\n";
@@ -81,7 +84,7 @@ fn pool_stays_at_rest(spacing: f64) -> f64 {
 fn flip_pool_released_at_rest_stays_at_rest_at_d_0_02() {
     let iters = pool_stays_at_rest(0.02);
     // Warm-started from the last step's pressure, the solve of a still pool has almost
-    // nothing left to do (measured 0.46 iterations a step, 0.67 at d = 0.01; 15 on the
+    // nothing left to do (measured 0.45 iterations a step, 0.47 at d = 0.01; 15 on the
     // first step, from a cold start).
     assert!(iters < 3.0, "{iters:.2} pressure iterations per step");
 }
@@ -93,31 +96,8 @@ fn flip_pool_released_at_rest_stays_at_rest_at_d_0_01() {
 
 #[test]
 fn flip_dam_break_front_follows_martin_and_moyce() {
-    let (sim, series) = surge(&column(0.01, FLIP));
-    println!(
-        "flip column: {} particles, {} steps over {:.2} s",
-        sim.len(),
-        sim.steps,
-        sim.time
-    );
-    let mut worst: f64 = 0.0;
-    for &(t, z) in &MARTIN_MOYCE_N2_2 {
-        let zs = front_at(&series, t);
-        worst = worst.max((zs / z - 1.0).abs());
-        println!(
-            "T = {t:.3}: Z = {zs:.3} simulated, {z:.3} measured ({:+.1} %)",
-            100.0 * (zs / z - 1.0)
-        );
-    }
-    // As for WCSPH and PBF (tests/physics.rs, tests/pbf.rs): ahead of the paper-diaphragm
-    // experiment by about a tenth; a front that lags, or leads by a fifth, fails.
-    assert!(worst < 0.20, "front off by {:.1} %", 100.0 * worst);
-    for &(t, z) in &MARTIN_MOYCE_N2_2 {
-        assert!(
-            front_at(&series, t) > 0.95 * z,
-            "front behind the experiment at T = {t}"
-        );
-    }
+    // Measured −0.3 to +18.3 % (WCSPH +1 to +12.5 %, PBF +2 to +18.4 %).
+    assert_front_follows_martin_and_moyce(FLIP, "flip");
 }
 
 /// Without walls and gravity the projection changes the grid's momentum by
@@ -126,42 +106,12 @@ fn flip_dam_break_front_follows_martin_and_moyce() {
 /// (`ρ0 dx²`); in the interior the operator takes ρ0 (see `flip.rs`: the particles' own
 /// masses there make a resting pool convect), so the particles' momentum drifts with the
 /// particle-mass non-uniformity. Measured here, two jittered blobs colliding head-on at
-/// 2.5 m/s over 0.5 s: 2.9 % (the particles' masses in the operator everywhere: 3·10⁻⁹, but
+/// 2.5 m/s over 0.5 s: 0.7 % (the particles' masses in the operator everywhere: 3·10⁻⁹, but
 /// the d = 0.01 pool then stirs itself to 10–12 % of √(gH)). The bound is that price,
 /// stated; a sign or index error in the transfers or the gradient gives tens of per cent.
 #[test]
 fn flip_momentum_is_nearly_conserved_without_gravity_and_walls() {
-    let text = r#"
-name = "blob"
-spacing = 0.02
-[domain]
-min = [-1.0, -1.0]
-max = [3.0, 3.0]
-open = true
-[physics]
-solver = "flip"
-gravity = [0.0, 0.0]
-jitter = 0.3
-[[fluid]]
-rect = { min = [0.0, 0.0], max = [0.3, 0.3] }
-velocity = [1.0, 0.5]
-[[fluid]]
-circle = { center = [0.8, 0.2], radius = 0.12 }
-velocity = [-1.5, 0.0]
-"#;
-    let scene = Scene::parse(text, None).unwrap();
-    let mut sim = Simulation::new(&scene, 3).unwrap();
-    let p0 = sim.momentum();
-    for _ in 0..30 {
-        sim.step_frame().unwrap();
-    }
-    let p1 = sim.momentum();
-    let mag = (p0[0].powi(2) + p0[1].powi(2)).sqrt();
-    let err = ((p1[0] - p0[0]).powi(2) + (p1[1] - p0[1]).powi(2)).sqrt() / mag;
-    println!(
-        "flip momentum {p0:?} -> {p1:?}, relative error {err:e}, {} steps",
-        sim.steps
-    );
+    let err = blob_momentum_error("flip");
     assert!(err < 0.05, "relative momentum error {err}");
 }
 
@@ -169,15 +119,7 @@ velocity = [-1.5, 0.0]
 /// momentum, so after 2 s its momentum is below 0.1 % of the gravity impulse `M g t`.
 #[test]
 fn flip_walls_take_the_weight_of_a_resting_pool() {
-    let scene = Scene::parse(&common::tank(0.02, 0.2, FLIP), None).unwrap();
-    let mut sim = Simulation::new(&scene, 0).unwrap();
-    for _ in 0..120 {
-        sim.step_frame().unwrap();
-    }
-    let p = sim.momentum();
-    let impulse = sim.len() as f64 * sim.params.mass * 9.81 * sim.time;
-    let ratio = (p[0].powi(2) + p[1].powi(2)).sqrt() / impulse;
-    println!("flip resting pool: momentum {p:?}, gravity impulse {impulse:.3}, ratio {ratio:e}");
+    let ratio = resting_momentum_ratio(FLIP);
     assert!(ratio < 1e-3, "net momentum {ratio:e} of the gravity impulse");
 }
 
@@ -185,10 +127,20 @@ fn flip_walls_take_the_weight_of_a_resting_pool() {
 /// live drag (the grid passes run on one thread; the end-of-frame SPH pass is split).
 #[test]
 fn flip_is_bit_identical_for_1_and_2_threads() {
-    let text = include_str!("../../../python/isotrack/scenes/dam_break.toml")
-        .replace("spacing = 0.02", "spacing = 0.014")
-        .replace("[domain]", "[physics]\nsolver = \"flip\"\n[domain]");
-    let one = drag_checksum(&text, 30, 1);
-    let two = drag_checksum(&text, 30, 2);
-    assert_eq!(one, two, "1 thread {one:#x}, 2 threads {two:#x}");
+    assert_threads_bit_identical("flip");
+}
+
+/// An open domain's grid spans its particles; particles far apart would need a huge one. The
+/// step says so instead of allocating it (or growing it without end).
+#[test]
+fn flip_open_domain_refuses_a_grid_spanning_far_apart_particles() {
+    let text = "name = \"far\"\nspacing = 0.02\n[domain]\nmin = [-1.0, -1.0]\nmax = [100.0, 100.0]\nopen = true\n[physics]\nsolver = \"flip\"\n[[fluid]]\nrect = { min = [0.0, 0.0], max = [0.1, 0.1] }\n";
+    let scene = Scene::parse(text, None).unwrap();
+    let x = [[0.0, 0.0], [0.02, 0.0], [90.0, 90.0]];
+    let mut sim = Simulation::with_particles(&scene, &x, &[[0.0; 2]; 3]).unwrap();
+    let err = sim.step_frame().unwrap_err().to_string();
+    assert!(err.contains("FLIP grid") && err.contains("open domain"), "{err}");
+    // Together, the same particles step.
+    let mut near = Simulation::with_particles(&scene, &x[..2], &[[0.0; 2]; 2]).unwrap();
+    near.step_frame().unwrap();
 }

@@ -6,7 +6,10 @@
 
 mod common;
 
-use common::{column, drag_checksum, front_at, mean_speed, slope, surge, MARTIN_MOYCE_N2_2};
+use common::{
+    assert_front_follows_martin_and_moyce, assert_threads_bit_identical, blob_momentum_error, mean_speed,
+    resting_momentum_ratio, slope,
+};
 use isotrack_core::{Scene, Simulation, Solver};
 
 const PBF: &str = "[physics]\nsolver = \"pbf\"\n";
@@ -91,35 +94,9 @@ fn pbf_pool_released_at_rest_stays_at_rest_at_d_0_01() {
 
 #[test]
 fn pbf_dam_break_front_follows_martin_and_moyce() {
-    let (sim, series) = surge(&column(0.01, PBF));
-    println!(
-        "pbf column: {} particles, {} substeps over {:.2} s",
-        sim.len(),
-        sim.steps,
-        sim.time
-    );
-    let mut worst: f64 = 0.0;
-    for &(t, z) in &MARTIN_MOYCE_N2_2 {
-        let zs = front_at(&series, t);
-        worst = worst.max((zs / z - 1.0).abs());
-        println!(
-            "T = {t:.3}: Z = {zs:.3} simulated, {z:.3} measured ({:+.1} %)",
-            100.0 * (zs / z - 1.0)
-        );
-    }
-    // Both solvers run ahead of the experiment by about a tenth (WCSPH on this column: +1 to
-    // +12.5 %, PBF +2 to +18.4 %, measured; the insensitivity of the PBF front to its
-    // substeps, tolerance and XSPH says it is converged at this resolution). Martin & Moyce's
-    // column was released by removing a paper diaphragm, which delays the start; numerical
-    // fronts commonly lead their data by 10–15 % early on. A front that lags, or leads by a
-    // fifth, fails: wrong gravity, a sticky floor or a boundary leak do.
-    assert!(worst < 0.20, "front off by {:.1} %", 100.0 * worst);
-    for &(t, z) in &MARTIN_MOYCE_N2_2 {
-        assert!(
-            front_at(&series, t) > 0.95 * z,
-            "front behind the experiment at T = {t}"
-        );
-    }
+    // Measured +2 to +18.4 % (WCSPH on this column +1 to +12.5 %); the insensitivity of the
+    // PBF front to its substeps, tolerance and XSPH says it is converged at this resolution.
+    assert_front_follows_martin_and_moyce(PBF, "pbf");
 }
 
 /// Without walls and gravity every PBF term is pairwise antisymmetric (the position
@@ -127,37 +104,7 @@ fn pbf_dam_break_front_follows_martin_and_moyce() {
 /// momentum stays what it was up to f32 rounding.
 #[test]
 fn pbf_momentum_is_conserved_without_gravity_and_walls() {
-    let text = r#"
-name = "blob"
-spacing = 0.02
-[domain]
-min = [-1.0, -1.0]
-max = [3.0, 3.0]
-open = true
-[physics]
-solver = "pbf"
-gravity = [0.0, 0.0]
-jitter = 0.3
-[[fluid]]
-rect = { min = [0.0, 0.0], max = [0.3, 0.3] }
-velocity = [1.0, 0.5]
-[[fluid]]
-circle = { center = [0.8, 0.2], radius = 0.12 }
-velocity = [-1.5, 0.0]
-"#;
-    let scene = Scene::parse(text, None).unwrap();
-    let mut sim = Simulation::new(&scene, 3).unwrap();
-    let p0 = sim.momentum();
-    for _ in 0..30 {
-        sim.step_frame().unwrap();
-    }
-    let p1 = sim.momentum();
-    let mag = (p0[0].powi(2) + p0[1].powi(2)).sqrt();
-    let err = ((p1[0] - p0[0]).powi(2) + (p1[1] - p0[1]).powi(2)).sqrt() / mag;
-    println!(
-        "pbf momentum {p0:?} -> {p1:?}, relative error {err:e}, {} substeps",
-        sim.steps
-    );
+    let err = blob_momentum_error("pbf");
     assert!(err < 1e-5, "relative momentum error {err}");
 }
 
@@ -166,15 +113,7 @@ velocity = [-1.5, 0.0]
 /// 2 s its momentum is below 0.1 % of `M g t`.
 #[test]
 fn pbf_walls_take_the_weight_of_a_resting_pool() {
-    let scene = Scene::parse(&tank(0.02, 0.2), None).unwrap();
-    let mut sim = Simulation::new(&scene, 0).unwrap();
-    for _ in 0..120 {
-        sim.step_frame().unwrap();
-    }
-    let p = sim.momentum();
-    let impulse = sim.len() as f64 * sim.params.mass * 9.81 * sim.time;
-    let ratio = (p[0].powi(2) + p[1].powi(2)).sqrt() / impulse;
-    println!("pbf resting pool: momentum {p:?}, gravity impulse {impulse:.3}, ratio {ratio:e}");
+    let ratio = resting_momentum_ratio(PBF);
     assert!(ratio < 1e-3, "net momentum {ratio:e} of the gravity impulse");
 }
 
@@ -182,10 +121,5 @@ fn pbf_walls_take_the_weight_of_a_resting_pool() {
 /// `sph::SERIAL_MAX`, so two threads really split the passes), with a live drag.
 #[test]
 fn pbf_is_bit_identical_for_1_and_2_threads() {
-    let text = include_str!("../../../python/isotrack/scenes/dam_break.toml")
-        .replace("spacing = 0.02", "spacing = 0.014")
-        .replace("[domain]", "[physics]\nsolver = \"pbf\"\n[domain]");
-    let one = drag_checksum(&text, 30, 1);
-    let two = drag_checksum(&text, 30, 2);
-    assert_eq!(one, two, "1 thread {one:#x}, 2 threads {two:#x}");
+    assert_threads_bit_identical("pbf");
 }

@@ -37,9 +37,9 @@ MAX_PENDING_TEXT = 64
 DEFAULT_SPEED = 1.0
 #: The solver `isotrack view` runs unless told otherwise: the fastest that keeps the physics
 #: sound (measured with `isotrack view-measure` on a 2-core machine, session 24: the dam break
-#: at 1 440 particles FLIP 60.1 and PBF 60.4 frames/s, the page's pacing cap; at 10 240
-#: FLIP 18.8, PBF 5.8; the mouse pool at 9 842 FLIP 30.2). "scene" on the command line runs
-#: each scene's own `[physics] solver` instead.
+#: at 1 440 particles FLIP 60.4–61.2 and PBF 61.1 frames/s, the page's pacing cap; at 10 240
+#: FLIP 20.8–20.9, PBF 5.8–9.2; the mouse pool at 9 842 FLIP 38.6). "scene" on the command
+#: line runs each scene's own `[physics] solver` instead.
 VIEWER_SOLVER = "flip"
 SOLVER_CHOICES = ("flip", "pbf", "wcsph", "scene")
 log = logging.getLogger("isotrack.viewer")
@@ -233,8 +233,8 @@ class Session:
         tr = self._trackers.get(self.model_name)
         if tr is None:
             # A model trained on another solver's frames still draws (a paper model, trained
-            # on WCSPH frames, on the viewer's PBF; the built-in one was trained on both):
-            # say so in the server's log, not as a Python warning.
+            # on WCSPH frames, or the built-in one, trained on WCSPH's and PBF's, on the
+            # viewer's FLIP): say so in the server's log, not as a Python warning.
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", SolverMismatchWarning)
                 tr = Tracker(self.sim.params, self.catalog.models.get(self.model_name))

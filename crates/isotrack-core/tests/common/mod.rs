@@ -189,3 +189,100 @@ pub fn drag_checksum(text: &str, frames: usize, threads: usize) -> u64 {
         h
     })
 }
+
+/// The Martin & Moyce column (d = 0.01) under `physics`: prints the front against the
+/// experiment and asserts it within a fifth of it and nowhere behind by more than 5 %.
+/// Numerical fronts commonly lead this experiment by 10–15 % early on (its column was
+/// released by removing a paper diaphragm, which delays the start); a front that lags, or
+/// leads by a fifth, fails: wrong gravity, a sticky floor or a boundary leak do.
+pub fn assert_front_follows_martin_and_moyce(physics: &str, label: &str) {
+    let (sim, series) = surge(&column(0.01, physics));
+    println!(
+        "{label} column: {} particles, {} steps over {:.2} s",
+        sim.len(),
+        sim.steps,
+        sim.time
+    );
+    let mut worst: f64 = 0.0;
+    for &(t, z) in &MARTIN_MOYCE_N2_2 {
+        let zs = front_at(&series, t);
+        worst = worst.max((zs / z - 1.0).abs());
+        println!(
+            "T = {t:.3}: Z = {zs:.3} simulated, {z:.3} measured ({:+.1} %)",
+            100.0 * (zs / z - 1.0)
+        );
+    }
+    assert!(worst < 0.20, "front off by {:.1} %", 100.0 * worst);
+    for &(t, z) in &MARTIN_MOYCE_N2_2 {
+        assert!(
+            front_at(&series, t) > 0.95 * z,
+            "front behind the experiment at T = {t}"
+        );
+    }
+}
+
+/// Two jittered blobs colliding head-on at 2.5 m/s in an open domain without gravity under
+/// `solver`: the relative change of the total momentum over 0.5 s.
+pub fn blob_momentum_error(solver: &str) -> f64 {
+    let text = format!(
+        r#"
+name = "blob"
+spacing = 0.02
+[domain]
+min = [-1.0, -1.0]
+max = [3.0, 3.0]
+open = true
+[physics]
+solver = "{solver}"
+gravity = [0.0, 0.0]
+jitter = 0.3
+[[fluid]]
+rect = {{ min = [0.0, 0.0], max = [0.3, 0.3] }}
+velocity = [1.0, 0.5]
+[[fluid]]
+circle = {{ center = [0.8, 0.2], radius = 0.12 }}
+velocity = [-1.5, 0.0]
+"#
+    );
+    let scene = Scene::parse(&text, None).unwrap();
+    let mut sim = Simulation::new(&scene, 3).unwrap();
+    let p0 = sim.momentum();
+    for _ in 0..30 {
+        sim.step_frame().unwrap();
+    }
+    let p1 = sim.momentum();
+    let mag = (p0[0].powi(2) + p0[1].powi(2)).sqrt();
+    let err = ((p1[0] - p0[0]).powi(2) + (p1[1] - p0[1]).powi(2)).sqrt() / mag;
+    println!(
+        "{solver} momentum {p0:?} -> {p1:?}, relative error {err:e}, {} steps",
+        sim.steps
+    );
+    err
+}
+
+/// A 0.2 m pool at rest in the 0.6 m box (`physics` its table) after 2 s: its momentum over
+/// the gravity impulse `M g t` the walls must have taken.
+pub fn resting_momentum_ratio(physics: &str) -> f64 {
+    let scene = Scene::parse(&tank(0.02, 0.2, physics), None).unwrap();
+    let mut sim = Simulation::new(&scene, 0).unwrap();
+    for _ in 0..120 {
+        sim.step_frame().unwrap();
+    }
+    let p = sim.momentum();
+    let impulse = sim.len() as f64 * sim.params.mass * 9.81 * sim.time;
+    let ratio = (p[0].powi(2) + p[1].powi(2)).sqrt() / impulse;
+    println!("resting pool: momentum {p:?}, gravity impulse {impulse:.3}, ratio {ratio:e}");
+    ratio
+}
+
+/// The dam break at d = 0.014 (~3.1k particles, above `sph::SERIAL_MAX`, so two threads
+/// really split the passes) under `solver` with a live drag: 30 frames on 1 and on 2 threads
+/// must give the same bits.
+pub fn assert_threads_bit_identical(solver: &str) {
+    let text = DAM_BREAK
+        .replace("spacing = 0.02", "spacing = 0.014")
+        .replace("[domain]", &format!("[physics]\nsolver = \"{solver}\"\n[domain]"));
+    let one = drag_checksum(&text, 30, 1);
+    let two = drag_checksum(&text, 30, 2);
+    assert_eq!(one, two, "1 thread {one:#x}, 2 threads {two:#x}");
+}
