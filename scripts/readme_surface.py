@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from isotrack.surface_study import trained_on
+from isotrack.viewer.server import VIEWER_SOLVER
 
 HEADING = "## The learned surface (the default pipeline)"
 
@@ -102,24 +103,30 @@ def section(src: Path, cmd: str) -> str:
           + f"; the exact target through the same splat gives {de:.3f} d, so the model is "
           f"{dm / de:.1f}x short of what the pipeline allows.** Accuracy targets of the issue met: "
           + ("; ".join(met) or "none") + ". Missed: " + ("; ".join(missed) or "none") + ".", ""]
-    other = s.get("other_solver_rows") or []
-    if other:
-        solver = other[0]["solver"].upper()
+    every = s.get("other_solver_rows") or []
+    for solver_key in dict.fromkeys(r["solver"] for r in every):
+        other = [r for r in every if r["solver"] == solver_key]
+        solver = solver_key.upper()
         sps_o = sorted({r["spacing"] for r in other})
 
         def on(model, metric, sp, rs=other):
             return float(np.mean([r[metric] for r in rs if r["spacing"] == sp
                                   and (r["model"] == model or model == "surface" and r["model"].startswith("surface#"))]))
 
-        def each(model, metric, fmt=".3f"):
+        def each(model, metric, fmt=".3f", on=on, sps_o=sps_o):
             return " / ".join(f"{on(model, metric, sp):{fmt}}" for sp in sps_o)
         o_cases = sorted({(r["spacing"], r["scene"]) for r in other})
         o_gain = min(on("constant", "mean_dist_mean_d", sp, [r for r in other if r["scene"] == sc])
                      / on("surface", "mean_dist_mean_d", sp, [r for r in other if r["scene"] == sc])
                      for sp, sc in o_cases)
         wc = " / ".join(f"{np.mean(per_seed('mean_dist_mean_d', sp)):.3f}" for sp in sps_o)
-        L += [f"On {solver} frames (the viewer's solver), the same model at d = "
-              + " / ".join(f"{sp:g}" for sp in sps_o) + f" m: isolines {each('surface', 'mean_dist_mean_d')} d from "
+        trained = solver_key in (t.get("dataset_solvers") or ["wcsph"])
+        role = "the viewer's solver" if solver_key == VIEWER_SOLVER else "a large-step solver"
+        L += [f"On {solver} frames ({role}; the model was {'' if trained else 'not '}trained on its frames), "
+              + ("the same model" if len({r["model"] for r in other if r["model"].startswith("surface#")}) > 1
+                 else "the built-in model (seed 0 alone)")
+              + " at d = " + " / ".join(f"{sp:g}" for sp in sps_o)
+              + f" m: isolines {each('surface', 'mean_dist_mean_d')} d from "
               f"the truth (WCSPH frames {wc}; "
               f"the constant {each('constant', 'mean_dist_mean_d')}, the exact target {each('exact', 'mean_dist_mean_d')}), "
               f"IoU {each('surface', 'iou_mean')}; at least {o_gain:.1f}x closer than the constant on every scene.", ""]

@@ -135,11 +135,14 @@ def test_tiny_reproduce_produces_every_artifact(tmp_path):
         for s in isotrack.scenes.TEST_SCENES:
             assert {(sp, s, m) for m in ("constant", "exact", "surface#0", "surface#1", "surface#2")} <= got
     assert len(surf["r2_validation"]) == 3 and all(np.isfinite(surf["r2_validation"]))
-    # ... and the same models on PBF frames (a large-step solver) at three spacings.
+    # ... and the same models on the frames of both large-step solvers (FLIP the viewer's) at
+    # three spacings, each with its section of the report.
     other = {(r["solver"], r["spacing"], r["scene"], r["model"]) for r in surf["other_solver_rows"]}
-    assert {("pbf", sp, s, m) for sp in (0.014, 0.02, 0.028) for s in isotrack.scenes.TEST_SCENES
+    assert {(solver, sp, s, m) for solver in ("pbf", "flip") for sp in (0.014, 0.02, 0.028)
+            for s in isotrack.scenes.TEST_SCENES
             for m in ("constant", "exact", "surface#0", "surface#1", "surface#2")} <= other
-    assert "## On PBF frames (a large-step solver), d = 0.014, 0.02, 0.028 m" in md
+    for solver in ("PBF", "FLIP"):
+        assert f"## On {solver} frames (a large-step solver), d = 0.014, 0.02, 0.028 m" in md
     model = isotrack.load_model(tmp_path / "surface" / "models" / "surface.safetensors")
     assert (model.target, model.feature_set) == ("surface_distance", "invariant")
     # It trains on every training scene of both solvers and on no test scene, and so meets the
@@ -153,6 +156,20 @@ def test_tiny_reproduce_produces_every_artifact(tmp_path):
     # A second run resumes: nothing is redone and the report is rewritten.
     r2 = run_cli("reproduce", "--tiny", "--out", tmp_path, "--quiet", "--device", "cpu")
     assert r2.returncode == 0, r2.stderr
+    # The study's section of the report rewritten alone (a rescore): the same text from the
+    # same summary; a changed summary changes that section and nothing else.
+    from isotrack.reproduce import DISCUSSION, SURFACE_HEADING, refresh_surface_section
+
+    before = (tmp_path / "index.md").read_text()
+    refresh_surface_section(tmp_path)
+    assert (tmp_path / "index.md").read_text() == before
+    summary_md = tmp_path / "surface" / "summary.md"
+    summary_md.write_text(summary_md.read_text() + "\nrescored on new frames\n")
+    refresh_surface_section(tmp_path)
+    after = (tmp_path / "index.md").read_text()
+    head, tail = before.split(SURFACE_HEADING)[0], before.split(DISCUSSION)[1]
+    assert after.startswith(head) and after.endswith(tail) and "rescored on new frames" in after
+    assert "rescored on new frames" in (tmp_path / "index.html").read_text()
 
 
 def test_evaluate_refuses_training_scenes(tmp_path):

@@ -283,6 +283,26 @@ def test_the_readme_section_states_the_summary_it_is_given(tmp_path):
     rows[2]["mean_dist_mean_d"] = rows[3]["mean_dist_mean_d"] = 0.09  # scene a at 0.014 m within 0.10 d
     (tmp_path / "summary.json").write_text(json.dumps(summary))
     assert "(1 of 4; worst 0.300 d, b at 0.014 m)" in mod.section(tmp_path, "CMD")
+    # A sentence per large-step solver, from its own rows: PBF's two seeds (trained on its
+    # frames), FLIP's seed 0 alone (the viewer's solver, not in the training frames).
+    summary["training"]["dataset_solvers"] = ["wcsph", "pbf"]
+    other = []
+    for solver, seeds, k in (("pbf", ("surface#0", "surface#1"), 1.0), ("flip", ("surface#0",), 3.0)):
+        for scene in ("a", "b"):
+            other += [{"solver": solver, "spacing": 0.02, "scene": scene, "model": "constant",
+                       "mean_dist_mean_d": 0.6, "iou_mean": 0.9},
+                      {"solver": solver, "spacing": 0.02, "scene": scene, "model": "exact",
+                       "mean_dist_mean_d": 0.05, "iou_mean": 0.99}]
+            other += [{"solver": solver, "spacing": 0.02, "scene": scene, "model": m,
+                       "mean_dist_mean_d": 0.1 * k, "iou_mean": 0.97} for m in seeds]
+    summary["other_solver_rows"] = other
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    text = mod.section(tmp_path, "CMD")
+    assert ("On PBF frames (a large-step solver; the model was trained on its frames), the same model at "
+            "d = 0.02 m: isolines 0.100 d") in text
+    assert ("On FLIP frames (the viewer's solver; the model was not trained on its frames), the built-in "
+            "model (seed 0 alone) at d = 0.02 m: isolines 0.300 d") in text
+    assert "at least 2.0x closer than the constant" in text and "at least 6.0x closer" in text
 
 
 def test_the_band_draws_the_whole_fields_isolines_where_a_splash_pulls_rows_apart():

@@ -643,20 +643,44 @@ def write_report(out: Path, summaries: dict, info: dict, seed_summaries: dict | 
            "", "Model load (file to first prediction):", "",
            _table([{"model": k, **v} for k, v in t["model_load"].items()],
                   [("model", "model"), ("bytes", "bytes"), ("load_ms", "load ms")]), ""]
-    surface = out / "surface" / "summary.md"
-    if surface.exists():
-        body = surface.read_text().split("\n", 1)[1]  # its own title becomes a section
-        md += ["## The learned surface (the default pipeline of the viewer, `track` and the C ABI; "
-               "design.md §12)", "",
-               "Claim (issue 17): from invariant neighbourhood features a network predicts each "
-               "particle's distance to the surface, and the union of discs it implies (the outermost cut at "
-               "their tangents, neighbouring shallow ones bridged) draws the "
-               "surface — closer than the best constant, at any spacing.", body.strip(), ""]
-    md += ["## Discussion", "", _discussion(by, prop, summaries, t, rows, dists), ""]
+    md += _surface_section(out)
+    md += [DISCUSSION, "", _discussion(by, prop, summaries, t, rows, dists), ""]
     text = "\n".join(md)
     atomic_write_text(out / "index.md", text)
     atomic_write_text(out / "index.html", markdown_to_html(text))
     return out / "index.md"
+
+
+SURFACE_HEADING = "## The learned surface (the default pipeline of the viewer, `track` and the C ABI; design.md §12)"
+DISCUSSION = "## Discussion"
+
+
+def _surface_section(out: Path) -> list[str]:
+    """The report's lines of the learned-surface study (none before the study ran)."""
+    surface = out / "surface" / "summary.md"
+    if not surface.exists():
+        return []
+    body = surface.read_text().split("\n", 1)[1]  # its own title becomes a section
+    return [SURFACE_HEADING, "",
+            "Claim (issue 17): from invariant neighbourhood features a network predicts each "
+            "particle's distance to the surface, and the union of discs it implies (the outermost cut at "
+            "their tangents, neighbouring shallow ones bridged) draws the "
+            "surface — closer than the best constant, at any spacing.", body.strip(), ""]
+
+
+def refresh_surface_section(out: Path) -> Path:
+    """Rewrite the learned-surface section of an existing report (`index.md`, `index.html`)
+    from `surface/summary.md`, the rest of the report unchanged: for a study step rescored on
+    its own (`scripts/rescore_other_solvers.py`)."""
+    path = Path(out) / "index.md"
+    text = path.read_text()
+    start, end = text.find(SURFACE_HEADING), text.find("\n" + DISCUSSION + "\n")
+    if start < 0 or end < start:
+        raise ValueError(f"{path} has no learned-surface section followed by {DISCUSSION!r}")
+    text = text[:start] + "\n".join(_surface_section(Path(out))) + text[end:]
+    atomic_write_text(path, text)
+    atomic_write_text(Path(out) / "index.html", markdown_to_html(text))
+    return path
 
 
 def _discussion(by, prop, summaries, t, rows=(), dists=None) -> str:

@@ -7,9 +7,9 @@ on every test scene at five spacings (0.5x to 1.5x the training one), beside its
 * the model over seeds (mean and min–max).
 
 It runs the default physics (Wendland kernels), not the paper study's Müller solver. The
-models train on frames of both solvers the product runs, WCSPH (the default physics) and
-position-based fluids (the viewer's), and are scored on both: WCSPH runs at five spacings,
-PBF runs at three. Writes ``<out>/surface/``: ``summary.json``, ``summary.md`` and the model
+models train on frames of WCSPH (the default physics) and position-based fluids, and are
+scored on WCSPH runs at five spacings and on runs of both large-step solvers (PBF and FLIP,
+the viewer's) at three. Writes ``<out>/surface/``: ``summary.json``, ``summary.md`` and the model
 files.
 """
 
@@ -37,8 +37,9 @@ DISCS = "discs:"
 #: 21: PBF rows beside the WCSPH ones brought every PBF test run 4–12 % closer, WCSPH's within
 #: 0.001 d).
 TRAIN_SOLVERS = ("wcsph", "pbf")
-#: The other solver scored (the viewer's), and its spacings: 0.7x, 1x and 1.4x the training one.
-OTHER_SOLVER, OTHER_SPACINGS = "pbf", (0.014, 0.02, 0.028)
+#: The large-step solvers scored beside WCSPH (FLIP: the viewer's since session 24), and their
+#: spacings: 0.7x, 1x and 1.4x the training one.
+OTHER_SOLVERS, OTHER_SPACINGS = ("pbf", "flip"), (0.014, 0.02, 0.028)
 #: The surface model trains at lr 1e-3 with the surface preset's schedule and loss
 #: (`train.PRESET_TRAINING`) for a third of the preset's MLP epochs: on the full study's data
 #: 40 such epochs (0.119 d) beat 200 at the paper's constant 1e-4 (0.122 d).
@@ -165,23 +166,25 @@ def training_dir(runs: Path, solver: str) -> Path:
     return runs if solver == "wcsph" else runs / f"{solver}_train"
 
 
-def other_solver_rows(runs: Path, preds, P, progress: bool = True) -> list[dict]:
-    """`preds` scored on the other solver's runs of every test scene at `OTHER_SPACINGS`
+def other_solver_rows(runs: Path, preds, P, progress: bool = True,
+                      solvers: tuple[str, ...] = OTHER_SOLVERS) -> list[dict]:
+    """`preds` scored on each large-step solver's runs of every test scene at `OTHER_SPACINGS`
     (simulated into `runs/<solver>/d<spacing>` when missing), as the WCSPH runs are scored."""
     from .evaluate import ensure_run, scene_metrics
 
     rows = []
-    for spacing in OTHER_SPACINGS:
-        for scene in TEST_SCENES:
-            run = ensure_run(scene, runs / OTHER_SOLVER / f"d{spacing:g}", P.test_frames, progress,
-                             kernel="wendland", spacing=spacing, solver=OTHER_SOLVER)
-            # A model trained on WCSPH frames alone (an older study's) is scored here on purpose.
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", SolverMismatchWarning)
-                for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
-                    rows.append({"spacing": spacing, "solver": OTHER_SOLVER, **r})
-            if progress:
-                print(f"   surface: {scene} on {OTHER_SOLVER} frames at d = {spacing:g} m")
+    for solver in solvers:
+        for spacing in OTHER_SPACINGS:
+            for scene in TEST_SCENES:
+                run = ensure_run(scene, runs / solver / f"d{spacing:g}", P.test_frames, progress,
+                                 kernel="wendland", spacing=spacing, solver=solver)
+                # A model not trained on this solver's frames is scored here on purpose.
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", SolverMismatchWarning)
+                    for r in scene_metrics(run, preds, P.seed_eval_frames, P.seed_eval_stride):
+                        rows.append({"spacing": spacing, "solver": solver, **r})
+                if progress:
+                    print(f"   surface: {scene} on {solver} frames at d = {spacing:g} m")
     return rows
 
 
@@ -252,12 +255,17 @@ def summary_markdown(s: dict) -> str:
                               f"{mean(lambda m: m == DISCS + EXACT):.3f}"]
                 L.append(f"| {sp:g} | {scene} | " + " | ".join(cells) + " |")
         L.append("")
-    other = s.get("other_solver_rows") or []
-    if other:
-        solver = other[0]["solver"].upper()
+    every = s.get("other_solver_rows") or []
+    for solver_key in dict.fromkeys(r["solver"] for r in every):
+        other = [r for r in every if r["solver"] == solver_key]
+        solver = solver_key.upper()
         sps = sorted({r["spacing"] for r in other})
+        here_seeds = sorted({r["model"] for r in other if r["model"].startswith(MODEL)})
+        which = ("The same models" if len(here_seeds) >= len(seeds) else
+                 f"Of the same models {', '.join(f'`{m}`' for m in here_seeds)} alone (the seeds whose files are "
+                 "committed, scored by `scripts/rescore_other_solvers.py`)")
         L += [f"## On {solver} frames (a large-step solver), d = {', '.join(f'{sp:g}' for sp in sps)} m", "",
-              f"The same models (trained on {trained_on(t)} frames) and baselines on {solver} runs of the "
+              f"{which}, trained on {trained_on(t)} frames, and the baselines on {solver} runs of the "
               "test scenes, beside their WCSPH scores at the same spacing.", "",
               "| d (m) | scene | isoline distance (d): model | WCSPH | constant | exact | IoU: model | WCSPH |",
               "|---|---|---|---|---|---|---|---|"]
