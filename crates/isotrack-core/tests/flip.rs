@@ -111,7 +111,7 @@ fn flip_dam_break_front_follows_martin_and_moyce() {
 /// stated; a sign or index error in the transfers or the gradient gives tens of per cent.
 #[test]
 fn flip_momentum_is_nearly_conserved_without_gravity_and_walls() {
-    let err = blob_momentum_error("flip");
+    let err = blob_momentum_error(r#"solver = "flip""#);
     assert!(err < 0.05, "relative momentum error {err}");
 }
 

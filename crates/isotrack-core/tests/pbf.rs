@@ -104,7 +104,7 @@ fn pbf_dam_break_front_follows_martin_and_moyce() {
 /// momentum stays what it was up to f32 rounding.
 #[test]
 fn pbf_momentum_is_conserved_without_gravity_and_walls() {
-    let err = blob_momentum_error("pbf");
+    let err = blob_momentum_error(r#"solver = "pbf""#);
     assert!(err < 1e-5, "relative momentum error {err}");
 }
 

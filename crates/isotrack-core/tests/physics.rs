@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{column, front_at, surge, MARTIN_MOYCE_N2_2};
+use common::{blob_momentum_error, column, front_at, surge, MARTIN_MOYCE_N2_2};
 use isotrack_core::{Scene, Simulation};
 
 /// A pool 0.3 m deep in a 0.6 m × 0.6 m box, at the default physics (what users get).
@@ -170,34 +170,8 @@ fn pool_does_not_settle_with_the_muller_kernel() {
 
 #[test]
 fn momentum_is_conserved_without_gravity_and_walls() {
-    let text = r#"
-name = "blob"
-spacing = 0.02
-[domain]
-min = [-1.0, -1.0]
-max = [3.0, 3.0]
-open = true
-[physics]
-gravity = [0.0, 0.0]
-sound_speed = 20.0
-jitter = 0.3
-[[fluid]]
-rect = { min = [0.0, 0.0], max = [0.3, 0.3] }
-velocity = [1.0, 0.5]
-[[fluid]]
-circle = { center = [0.8, 0.2], radius = 0.12 }
-velocity = [-1.5, 0.0]
-"#;
-    let scene = Scene::parse(text, None).unwrap();
-    let mut sim = Simulation::new(&scene, 3).unwrap();
-    let p0 = sim.momentum();
-    for _ in 0..30 {
-        sim.step_frame().unwrap();
-    }
-    let p1 = sim.momentum();
-    let mag = (p0[0].powi(2) + p0[1].powi(2)).sqrt();
-    let err = ((p1[0] - p0[0]).powi(2) + (p1[1] - p0[1]).powi(2)).sqrt() / mag;
-    println!("momentum {p0:?} -> {p1:?}, relative error {err:e}, steps {}", sim.steps);
+    // WCSPH at a sound speed of 20 m/s (the blobs' closing speed 2.5 m/s).
+    let err = blob_momentum_error("sound_speed = 20.0");
     assert!(err < 1e-6, "relative momentum error {err}");
 }
 

@@ -221,9 +221,10 @@ pub fn assert_front_follows_martin_and_moyce(physics: &str, label: &str) {
     }
 }
 
-/// Two jittered blobs colliding head-on at 2.5 m/s in an open domain without gravity under
-/// `solver`: the relative change of the total momentum over 0.5 s.
-pub fn blob_momentum_error(solver: &str) -> f64 {
+/// Two jittered blobs colliding head-on at 2.5 m/s in an open domain without gravity, with
+/// `physics` (lines of the `[physics]` table, e.g. the solver): the relative change of the
+/// total momentum over 0.5 s.
+pub fn blob_momentum_error(physics: &str) -> f64 {
     let text = format!(
         r#"
 name = "blob"
@@ -233,7 +234,7 @@ min = [-1.0, -1.0]
 max = [3.0, 3.0]
 open = true
 [physics]
-solver = "{solver}"
+{physics}
 gravity = [0.0, 0.0]
 jitter = 0.3
 [[fluid]]
@@ -254,7 +255,7 @@ velocity = [-1.5, 0.0]
     let mag = (p0[0].powi(2) + p0[1].powi(2)).sqrt();
     let err = ((p1[0] - p0[0]).powi(2) + (p1[1] - p0[1]).powi(2)).sqrt() / mag;
     println!(
-        "{solver} momentum {p0:?} -> {p1:?}, relative error {err:e}, {} steps",
+        "{physics}: momentum {p0:?} -> {p1:?}, relative error {err:e}, {} steps",
         sim.steps
     );
     err
